@@ -1,5 +1,5 @@
 """Acquisition: drive a turntable laser scanner (board over pyserial, camera over OpenCV)."""
 
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.errors import AcquisitionError
 
 __all__ = ["AcquisitionError"]

@@ -11,7 +11,7 @@ flush them blindly (as Horus does); a bare ``\\n`` gives exactly one reply, whic
 verifies. A move is reported done only once the board's status says ``Idle`` at the target
 position; the wait has a deadline from the move time at the set speed and acceleration plus a
 margin, so a stuck motor ends in :class:`MotorStuckError`. Time (polling, deadlines) comes from
-an injected :class:`~acquisition.clock.Clock`.
+an injected :class:`~lasersurf.acquisition.clock.Clock`.
 
 The port is opened by the caller (``serial.serial_for_url``) or by :func:`open_board`; parsing
 never opens anything. :meth:`HorusBoard.close` always tries to switch every laser and the motor
@@ -28,8 +28,8 @@ from typing import Protocol, runtime_checkable
 
 import serial
 
-from acquisition.clock import Clock, SystemClock
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.clock import Clock, SystemClock
+from lasersurf.acquisition.errors import AcquisitionError
 
 log = logging.getLogger(__name__)
 

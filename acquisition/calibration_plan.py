@@ -1,4 +1,4 @@
-"""Capture plans of the calibration procedures (plain :class:`~acquisition.plan.ScanPlan` factories).
+"""Capture plans of the calibration procedures (plain :class:`~lasersurf.acquisition.plan.ScanPlan` factories).
 
 Turntable (laser planes and turntable axis)
     The pattern stands on the platform (its printed face ~25 mm in front of the axis, toward the
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from acquisition.plan import MAX_STEPS, PlanError, ScanPlan
+from lasersurf.acquisition.plan import MAX_STEPS, PlanError, ScanPlan
 
 TURNTABLE_START_DEG = -60.0
 TURNTABLE_END_DEG = 60.0
@@ -38,7 +38,7 @@ def turntable_plan(*, start_deg: float = TURNTABLE_START_DEG, end_deg: float = T
     lasers : tuple of int
         Lasers to calibrate, each captured alone.
     settle_s, discard_frames, exposure_s
-        As in :class:`~acquisition.plan.ScanPlan`.
+        As in :class:`~lasersurf.acquisition.plan.ScanPlan`.
 
     Returns
     -------

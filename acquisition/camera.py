@@ -17,8 +17,8 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from acquisition.clock import Clock, SystemClock
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.clock import Clock, SystemClock
+from lasersurf.acquisition.errors import AcquisitionError
 
 DEFAULT_STALE_FRAMES = 4
 """Frames discarded by ``flush()``: V4L2 drivers queue 4 buffers by default."""

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.errors import AcquisitionError
 
 FORMAT_VERSION = 1
 """Version of the session format; a reader refuses sessions written with a newer one."""
@@ -62,7 +62,7 @@ class Start:
     time : float
         Wall-clock time (Unix seconds) the scan started.
     plan : dict
-        :meth:`acquisition.plan.ScanPlan.to_dict`.
+        :meth:`lasersurf.acquisition.plan.ScanPlan.to_dict`.
     board, camera : dict
         Descriptions of the devices (port, firmware hello, resolution, exposure...).
     rig : dict or None

@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.errors import AcquisitionError
 
 DEFAULT_STEPS = 200
 MAX_STEPS = 3200  # the board's motor steps per revolution: no finer step exists

@@ -28,12 +28,12 @@ from pathlib import Path
 
 import serial
 
-from acquisition.board import BoardDisconnectedError, BoardTimeoutError, HorusBoard, move_time
-from acquisition.camera import Camera
-from acquisition.clock import Clock
-from acquisition.documents import Consumer, SessionError
-from acquisition.runner import ScanResult, ScanRunner, table_position
-from acquisition.session import PNG_COMPRESSION, SessionReader, SessionRecorder
+from lasersurf.acquisition.board import BoardDisconnectedError, BoardTimeoutError, HorusBoard, move_time
+from lasersurf.acquisition.camera import Camera
+from lasersurf.acquisition.clock import Clock
+from lasersurf.acquisition.documents import Consumer, SessionError
+from lasersurf.acquisition.runner import ScanResult, ScanRunner, table_position
+from lasersurf.acquisition.session import PNG_COMPRESSION, SessionReader, SessionRecorder
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +189,7 @@ def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock
     confirm_reset : bool
         The table was put back at the origin by hand (required when the board lost its position).
     progress, queue_size, record_queue, wall_time, compression
-        As for :class:`~acquisition.runner.ScanRunner`.
+        As for :class:`~lasersurf.acquisition.runner.ScanRunner`.
 
     Raises
     ------

@@ -6,7 +6,7 @@ injected clock), flush the camera, capture the laser-off background, then each l
 off before the next move.
 
 Documents flow through one pipeline thread (so PNG encoding and disk writes overlap the next
-move): it encodes each capture, builds its :class:`~acquisition.documents.Event`, hands it to the
+move): it encodes each capture, builds its :class:`~lasersurf.acquisition.documents.Event`, hands it to the
 *recorder* (a failure there stops the scan: data would be lost), then to each *processing
 consumer*, each running on its own thread behind a bounded queue (capture waits only when a
 queue is full; a failing processing consumer is reported in the result and gets no more
@@ -34,13 +34,13 @@ from typing import Any
 
 from tqdm import tqdm
 
-from acquisition.board import LASERS, STEPS_PER_REV, Board, BoardError
-from acquisition.camera import Camera, CameraSettings, Frame
-from acquisition.clock import Clock
-from acquisition.documents import Consumer, Document, Event, Resume, Start, Stop, json_ready
-from acquisition.errors import AcquisitionError
-from acquisition.plan import ScanPlan
-from acquisition.session import PNG_COMPRESSION, RecorderError, encode_frame, frame_name
+from lasersurf.acquisition.board import LASERS, STEPS_PER_REV, Board, BoardError
+from lasersurf.acquisition.camera import Camera, CameraSettings, Frame
+from lasersurf.acquisition.clock import Clock
+from lasersurf.acquisition.documents import Consumer, Document, Event, Resume, Start, Stop, json_ready
+from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.session import PNG_COMPRESSION, RecorderError, encode_frame, frame_name
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +237,7 @@ class _Pipeline:
 
 
 class ScanRunner:
-    """Runs a :class:`~acquisition.plan.ScanPlan` on a board and a camera.
+    """Runs a :class:`~lasersurf.acquisition.plan.ScanPlan` on a board and a camera.
 
     Parameters
     ----------
@@ -250,7 +250,7 @@ class ScanRunner:
     clock : Clock
         Time for settling (the board's clock with a simulated rig).
     recorder : callable, optional
-        The critical consumer (a :class:`~acquisition.session.SessionRecorder`): its failure
+        The critical consumer (a :class:`~lasersurf.acquisition.session.SessionRecorder`): its failure
         stops the scan.
     consumers : sequence of callables
         Processing consumers, each on its own thread behind a queue of ``queue_size``.
@@ -320,7 +320,7 @@ class ScanRunner:
 
         The processing consumers first receive the recorded ``start`` and events (with frames),
         so they see the whole session as a replay of it would show it; the recorder receives a
-        :class:`~acquisition.documents.Resume` document, then the new events.
+        :class:`~lasersurf.acquisition.documents.Resume` document, then the new events.
 
         Parameters
         ----------

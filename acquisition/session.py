@@ -2,7 +2,7 @@
 
 A session is a directory::
 
-    session.jsonl       one document per line (see :mod:`acquisition.documents`)
+    session.jsonl       one document per line (see :mod:`lasersurf.acquisition.documents`)
     frames/             one lossless PNG per capture, named by step and laser
 
 Durability (the recorder): a frame is encoded, written to a temporary name in ``frames/``,
@@ -29,10 +29,10 @@ from types import MappingProxyType
 import cv2
 import numpy as np
 
-from acquisition.board import STEPS_PER_REV
-from acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError, TableSource
-from acquisition.clock import Clock
-from acquisition.documents import (
+from lasersurf.acquisition.board import STEPS_PER_REV
+from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError, TableSource
+from lasersurf.acquisition.clock import Clock
+from lasersurf.acquisition.documents import (
     FORMAT_VERSION,
     Consumer,
     Document,
@@ -45,7 +45,7 @@ from acquisition.documents import (
     from_line,
     to_line,
 )
-from acquisition.plan import PlanError, ScanPlan
+from lasersurf.acquisition.plan import PlanError, ScanPlan
 
 log = logging.getLogger(__name__)
 
@@ -407,7 +407,7 @@ def replay(session: str | Path | SessionReader, consumers: Iterable[Consumer]) -
 
 
 class ReplayCamera:
-    """A camera (:class:`acquisition.camera.Camera`) whose frames come from a recording.
+    """A camera (:class:`lasersurf.acquisition.camera.Camera`) whose frames come from a recording.
 
     Each :meth:`read` waits the exposure on the table's clock, then returns the recorded frame of
     the table's current angle (whole motor steps) and laser (the one laser on, or 0 for none), so

@@ -1,7 +1,7 @@
 """Laser line detection speed: time per frame against the time to copy the frame (target <= 10x).
 
 Run: ``.venv/bin/python -m benchmarks.detection_bench`` (prints figures; no assertion). "with crop
-mask" is how :class:`~triangulation.grid_builder.GridBuilder` calls it (the laser's footprint in
+mask" is how :class:`~lasersurf.triangulation.grid_builder.GridBuilder` calls it (the laser's footprint in
 the crop cylinder, so only that bounding box is read); best of 50 calls, the machine is shared.
 """
 
@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 
-from simulators.renderer import Renderer
-from simulators.scene import Scene, vase
-from simulators.simrig import ciclop, ciclop_small
-from triangulation.laser_line import DetectionConfig, detect_line
-from triangulation.triangulate import Cylinder, laser_mask
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, vase
+from lasersurf.simulators.simrig import ciclop, ciclop_small
+from lasersurf.triangulation.laser_line import DetectionConfig, detect_line
+from lasersurf.triangulation.triangulate import Cylinder, laser_mask
 
 
 def _best(fn, repeats: int) -> float:

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fitting import Grid, fit
-from fitting.grid_io import read_grid
-from fitting.synthetic import vase
+from lasersurf.fitting import Grid, fit
+from lasersurf.fitting.grid_io import read_grid
+from lasersurf.fitting.synthetic import vase
 
 BUNNY = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "stanford-bunny-range" / "bun000.ply"
 

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from simulators.renderer import Renderer
-from simulators.scene import Scene, vase
-from simulators.simrig import ciclop, ciclop_small
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, vase
+from lasersurf.simulators.simrig import ciclop, ciclop_small
 
 
 def _fps(fn, frames: int) -> float:

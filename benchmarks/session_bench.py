@@ -9,7 +9,7 @@ changes). The ratio wall / hardware-bound is the runner's overhead (target <= 1.
 Two cameras:
 
 - ``replay``: frames of a scan recorded beforehand (at virtual time) served by a
-  :class:`~acquisition.session.ReplayCamera` that waits each exposure on the real clock, as a
+  :class:`~lasersurf.acquisition.session.ReplayCamera` that waits each exposure on the real clock, as a
   real camera does; this is the runner's own overhead (encoding, hashing, fsync, polling).
 - ``render``: the simulated camera rendering every frame after its exposure; the rendering
   time (the simulator's cost, not the runner's) comes on top and is reported separately.
@@ -27,15 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-import simulators  # noqa: F401 - registers sim://
-from acquisition.board import move_time
-from acquisition.plan import ScanPlan
-from acquisition.runner import ScanRunner, table_position
-from acquisition.session import ReplayCamera, SessionReader, SessionRecorder
-from simulators.renderer import Renderer
-from simulators.rig_session import simulated_scanner
-from simulators.scene import Scene, make_object
-from simulators.simrig import ciclop
+from lasersurf import simulators  # noqa: F401 - registers sim://
+from lasersurf.acquisition.board import move_time
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.runner import ScanRunner, table_position
+from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.rig_session import simulated_scanner
+from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.simrig import ciclop
 
 
 def hardware_seconds(plan: ScanPlan, frames_read: int, exposure: float, speed: float, acceleration: float) -> float:

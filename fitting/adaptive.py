@@ -2,7 +2,7 @@
 
 1. An initial control grid of ``Nu x Nv`` squares whose vertices are data samples.
 2. Each vertex gets a tangent plane and a stencil of eight control points on it (eq 8, 9-1...9-6;
-   see :mod:`fitting.stencil`).
+   see :mod:`lasersurf.fitting.stencil`).
 3. Every square is a bicubic Bernstein-Bezier patch (eq 1) built from its four corner stencils.
 4. A square is accepted when every data sample inside it is within ``threshold`` of its patch
    (closest-point distance); otherwise it is split into four.
@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from fitting.continuity import Continuity, measure_continuity
-from fitting.errors import FitParameterError, GridError
-from fitting.grid import Grid
-from fitting.projection import block_evaluation, closest_points
-from fitting.stencil import PLANES, assemble_nets, collapsed_rows, fill_holes, vertex_data
-from fitting.surface import BezierSurface, evaluate_nets
+from lasersurf.fitting.continuity import Continuity, measure_continuity
+from lasersurf.fitting.errors import FitParameterError, GridError
+from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.projection import block_evaluation, closest_points
+from lasersurf.fitting.stencil import PLANES, assemble_nets, collapsed_rows, fill_holes, vertex_data
+from lasersurf.fitting.surface import BezierSurface, evaluate_nets
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fitting.surface import BezierSurface
+from lasersurf.fitting.surface import BezierSurface
 
 
 @dataclass(frozen=True)

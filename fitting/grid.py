@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fitting.errors import GridError
+from lasersurf.fitting.errors import GridError
 
 MIN_SAMPLES = 4
 

@@ -24,7 +24,7 @@ Range-grid PLY (the Stanford 3D Scanning Repository's range images)
     ``"mm"``. ``obj_info periodic 1`` (written by :func:`write_grid` for periodic grids, not part
     of the Stanford files) marks a periodic grid. Angles and heights are not stored in PLY.
 
-Every malformed file raises :class:`~fitting.errors.GridFileError` naming the file and what was
+Every malformed file raises :class:`~lasersurf.fitting.errors.GridFileError` naming the file and what was
 expected. Header counts are checked against the file's size (binary) or number of values (ASCII)
 before anything is allocated; then every range_grid list count must be 0 or 1, every index must
 name an existing vertex, no vertex may sit in two grid cells, referenced vertices must be finite and
@@ -42,9 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fitting.atomic_file import atomic_write
-from fitting.errors import GridError, GridFileError
-from fitting.grid import Grid
+from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.errors import GridError, GridFileError
+from lasersurf.fitting.grid import Grid
 
 PathLike = str | os.PathLike[str]
 

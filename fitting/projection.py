@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fitting.surface import CHUNK, bernstein, evaluate_nets
+from lasersurf.fitting.surface import CHUNK, bernstein, evaluate_nets
 
 RELATIVE_TOL = 1e-3
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import zoom
 
-from fitting.errors import FitParameterError
+from lasersurf.fitting.errors import FitParameterError
 
 PLANES = ("tls", "paper")
 

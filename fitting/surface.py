@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from fitting.errors import FitParameterError
+from lasersurf.fitting.errors import FitParameterError
 
 #: ``[Bez]`` of eq 1 in the seed paper: power basis ``[t^3 t^2 t 1]`` times it gives Bernstein.
 BEZ = np.array([[-1.0, 3.0, -3.0, 1.0], [3.0, -6.0, 3.0, 0.0], [-3.0, 3.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]])

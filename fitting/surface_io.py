@@ -18,8 +18,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fitting.atomic_file import atomic_write
-from fitting.errors import FittingError
+from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.errors import FittingError
 
 PathLike = str | os.PathLike[str]
 
@@ -36,7 +36,7 @@ class SurfaceIOError(FittingError, ValueError):
 
 
 class SurfaceLike(Protocol):
-    """What the writers need of :class:`fitting.surface.BezierSurface`."""
+    """What the writers need of :class:`lasersurf.fitting.surface.BezierSurface`."""
 
     control_nets: np.ndarray
     cells: np.ndarray

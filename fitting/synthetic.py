@@ -31,8 +31,8 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 from scipy.spatial import cKDTree
 
-from fitting.errors import GridError
-from fitting.grid import Grid
+from lasersurf.fitting.errors import GridError
+from lasersurf.fitting.grid import Grid
 
 RngLike = int | np.random.Generator | None
 

@@ -7,14 +7,14 @@ Intrinsics
     Views of the pattern held at varied poses (photos given with ``--frames``, or rendered by the
     simulator out to the image corners, boards tilted 15..45 deg, at 4x the scan exposure as a
     calibration shot would be), recorded as a session of laser-off captures (view ``i`` is step
-    ``i``, commanded angle 0), then :func:`triangulation.calibration.calibrate_intrinsics`.
+    ``i``, commanded angle 0), then :func:`lasersurf.triangulation.calibration.calibrate_intrinsics`.
     Writes ``camera.toml`` (the ``[camera]`` table of the rig model: a rig model needs its lasers).
 
 Lasers and platform
     The pattern stands on the platform, its printed face ~25 mm in front of the axis; the table
-    turns through :func:`acquisition.calibration_plan.turntable_plan` (background + each laser per
-    angle) under :class:`acquisition.runner.ScanRunner`, then
-    :func:`triangulation.calibration.calibrate_rig` with the camera intrinsics. Both procedures
+    turns through :func:`lasersurf.acquisition.calibration_plan.turntable_plan` (background + each laser per
+    angle) under :class:`lasersurf.acquisition.runner.ScanRunner`, then
+    :func:`lasersurf.triangulation.calibration.calibrate_rig` with the camera intrinsics. Both procedures
     come out of one capture; ``lasers`` keeps the platform and ``platform`` keeps the laser planes
     of a full rig given as ``--camera-calibration``, otherwise both are the new ones.
 """
@@ -34,15 +34,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from acquisition.board import open_board
-from acquisition.calibration_plan import held_views_plan, turntable_plan
-from acquisition.camera import CameraSettings, OpenCVCamera
-from acquisition.documents import Event, Start, Stop
-from acquisition.runner import SOFTWARE, ScanRunner, software_version
-from acquisition.session import SessionReader, SessionRecorder, encode_frame, frame_name
+from lasersurf.acquisition.board import open_board
+from lasersurf.acquisition.calibration_plan import held_views_plan, turntable_plan
+from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
+from lasersurf.acquisition.documents import Event, Start, Stop
+from lasersurf.acquisition.runner import SOFTWARE, ScanRunner, software_version
+from lasersurf.acquisition.session import SessionReader, SessionRecorder, encode_frame, frame_name
 from lasersurf.config import ConfigError, ScannerConfig
 from lasersurf.fitting_outputs import write_report
-from triangulation.calibration import (
+from lasersurf.triangulation.calibration import (
     CharucoPattern,
     ChessboardPattern,
     IntrinsicsResult,
@@ -52,7 +52,7 @@ from triangulation.calibration import (
     calibrate_intrinsics,
     calibrate_rig,
 )
-from triangulation.rig import CameraModel, RigModel, RigModelError
+from lasersurf.triangulation.rig import CameraModel, RigModel, RigModelError
 
 log = logging.getLogger("lasersurf")
 
@@ -132,8 +132,8 @@ class PatternSpec:
         return CharucoPattern(self.size, self.square, self.marker, DICTIONARIES[self.dictionary], origin_height=origin_height)
 
     def target(self) -> Any:
-        """The simulator's printed board of this pattern (:mod:`simulators.targets`)."""
-        from simulators.targets import charuco, chessboard
+        """The simulator's printed board of this pattern (:mod:`lasersurf.simulators.targets`)."""
+        from lasersurf.simulators.targets import charuco, chessboard
 
         if self.kind == "chessboard":
             return chessboard(self.size, self.square)
@@ -303,9 +303,9 @@ def held_poses(camera: CameraModel, target: Any, views: int, rng: np.random.Gene
 
 def simulated_held_views(sim: Any, spec: PatternSpec, views: int, *, seed: int) -> list[np.ndarray]:
     """Frames of the pattern held in front of the simulated camera (nothing else in view)."""
-    from simulators.renderer import Renderer
-    from simulators.scene import Scene
-    from simulators.targets import held
+    from lasersurf.simulators.renderer import Renderer
+    from lasersurf.simulators.scene import Scene
+    from lasersurf.simulators.targets import held
 
     target = spec.target()
     rng = np.random.default_rng(seed)
@@ -347,7 +347,7 @@ def capture_turntable(config: ScannerConfig, session: Path, *, spec: PatternSpec
 def real_turntable(config: ScannerConfig, session: Path, *, spec: PatternSpec, stand: dict[str, Any],
                    progress: bool | None) -> None:
     """Capture the turntable calibration with the configured board and camera."""
-    from acquisition.clock import SystemClock
+    from lasersurf.acquisition.clock import SystemClock
 
     board_cfg, cam_cfg = config.board, config.camera
     if board_cfg.port is None:
@@ -368,9 +368,9 @@ def real_turntable(config: ScannerConfig, session: Path, *, spec: PatternSpec, s
 def simulated_turntable(config: ScannerConfig, sim: Any, session: Path, *, spec: PatternSpec, lift: float,
                         progress: bool | None) -> None:
     """Capture the turntable calibration on the simulated rig: the pattern standing on the platform."""
-    from simulators.rig_session import simulated_scanner
-    from simulators.scene import Scene
-    from simulators.targets import standing
+    from lasersurf.simulators.rig_session import simulated_scanner
+    from lasersurf.simulators.scene import Scene
+    from lasersurf.simulators.targets import standing
 
     target = spec.target()
     scene = Scene(object=None, extras=(standing(target, offset=STAND_OFFSET_MM, lift=lift),))
@@ -438,7 +438,7 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
     if options.simulate:
         if options.replay is not None or options.frames is not None:
             raise ConfigError("--simulate: renders its own views; do not give --replay or --frames with it")
-        from simulators.simrig import ciclop, ciclop_small
+        from lasersurf.simulators.simrig import ciclop, ciclop_small
 
         sim = ciclop() if config.simulation.preset == "ciclop" else ciclop_small()
         if config.simulation.noise == "none":

@@ -9,14 +9,14 @@ from collections.abc import Sequence
 
 import cv2
 
-from acquisition import AcquisitionError
-from fitting import FittingError
+from lasersurf.acquisition import AcquisitionError
+from lasersurf.fitting import FittingError
 from lasersurf import __version__
 from lasersurf.commands import calibrate, fit, info, replay, scan, sim_board
 from lasersurf.config import ConfigError
 from lasersurf.scanning import ScanFailedError
-from simulators import SimulatorError
-from triangulation import TriangulationError
+from lasersurf.simulators import SimulatorError
+from lasersurf.triangulation import TriangulationError
 
 COMMANDS = (scan, replay, calibrate, fit, info, sim_board)
 STAGE_ERRORS = (FittingError, AcquisitionError, TriangulationError, SimulatorError, ConfigError)

@@ -24,12 +24,12 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from acquisition.errors import AcquisitionError
-from acquisition.plan import ScanPlan
-from fitting.errors import FittingError
-from triangulation.errors import TriangulationError
-from triangulation.laser_line import DetectionConfig
-from triangulation.triangulate import Cylinder
+from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.fitting.errors import FittingError
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.laser_line import DetectionConfig
+from lasersurf.triangulation.triangulate import Cylinder
 
 
 PROCESSING_SECTIONS = ("detection", "crop", "reconstruction", "fit")

@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from fitting import FitResult, Grid, LevelStats, fit
-from fitting.atomic_file import atomic_write
-from fitting.grid_io import read_grid
-from fitting.surface_io import write_mesh, write_preview, write_surface_json, write_surface_obj
-from fitting.synthetic import BUILTINS, builtin
+from lasersurf.fitting import FitResult, Grid, LevelStats, fit
+from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.grid_io import read_grid
+from lasersurf.fitting.surface_io import write_mesh, write_preview, write_surface_json, write_surface_obj
+from lasersurf.fitting.synthetic import BUILTINS, builtin
 
 log = logging.getLogger("lasersurf")
 

@@ -14,17 +14,17 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from acquisition.documents import Document, Event, Start, Stop
-from acquisition.board import open_board
-from acquisition.camera import CameraSettings, OpenCVCamera
-from acquisition.resume import resume_scan
-from acquisition.runner import ScanResult, ScanRunner
-from acquisition.session import SessionReader, SessionRecorder, replay
+from lasersurf.acquisition.documents import Document, Event, Start, Stop
+from lasersurf.acquisition.board import open_board
+from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
+from lasersurf.acquisition.resume import resume_scan
+from lasersurf.acquisition.runner import ScanResult, ScanRunner
+from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
 from lasersurf.fitting_outputs import fit_grid, write_report
-from triangulation.errors import TriangulationError
-from triangulation.grid_builder import GridBuilder, ReconstructionConfig
-from triangulation.rig import RigModel
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
+from lasersurf.triangulation.rig import RigModel
 
 log = logging.getLogger("lasersurf")
 
@@ -184,8 +184,8 @@ def simulated_scan(
     progress: bool | None = None,
 ) -> dict[str, Any]:
     """A scan of a built-in object (or mesh file) on the simulated rig, at virtual time."""
-    from simulators.rig_session import simulated_scanner
-    from simulators.simrig import ciclop, ciclop_small
+    from lasersurf.simulators.rig_session import simulated_scanner
+    from lasersurf.simulators.simrig import ciclop, ciclop_small
 
     sim = config.simulation
     rig = ciclop() if sim.preset == "ciclop" else ciclop_small()
@@ -213,7 +213,7 @@ def real_scan(
     progress: bool | None = None,
 ) -> dict[str, Any]:
     """A scan with the board and camera of the configuration and a calibrated rig model."""
-    from acquisition.clock import SystemClock
+    from lasersurf.acquisition.clock import SystemClock
 
     clock = SystemClock()
     board_cfg, cam_cfg = config.board, config.camera

@@ -6,9 +6,9 @@ Importing this package registers the ``sim://`` serial URL handler with pyserial
 
 import serial
 
-from simulators.errors import SimulatorError
+from lasersurf.simulators.errors import SimulatorError
 
-if "simulators.serial_handlers" not in serial.protocol_handler_packages:
-    serial.protocol_handler_packages.append("simulators.serial_handlers")
+if "lasersurf.simulators.serial_handlers" not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append("lasersurf.simulators.serial_handlers")
 
 __all__ = ["SimulatorError"]

@@ -1,7 +1,7 @@
 """The mock board as an opened serial port, for in-process use with an injected clock.
 
 A URL cannot carry a clock object, so code that drives the simulated rig on a
-:class:`~acquisition.clock.VirtualClock` builds its port here::
+:class:`~lasersurf.acquisition.clock.VirtualClock` builds its port here::
 
     port = mock_port(clock=clock, faults=Faults(latency=0.01))
     port.firmware.table_state()
@@ -9,9 +9,9 @@ A URL cannot carry a clock object, so code that drives the simulated rig on a
 
 from __future__ import annotations
 
-from acquisition.clock import Clock
-from simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
-from simulators.serial_handlers.protocol_sim import Serial
+from lasersurf.acquisition.clock import Clock
+from lasersurf.simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
+from lasersurf.simulators.serial_handlers.protocol_sim import Serial
 
 MOCK_URL = "sim://horus"
 

@@ -1,6 +1,6 @@
 """A simulated camera: renders what the mock board's turntable and lasers show at virtual time.
 
-It implements :class:`acquisition.camera.Camera`. Each :meth:`SimulatedCamera.read` exposes for
+It implements :class:`lasersurf.acquisition.camera.Camera`. Each :meth:`SimulatedCamera.read` exposes for
 the exposure time on the board's clock (advancing it), samples the table state at several times
 within the exposure and, if anything changed (the table moved, a laser switched), averages renders
 at those times: a frame taken while the table turns is motion-blurred, and flagged in its metadata,
@@ -13,10 +13,10 @@ from types import MappingProxyType
 
 import numpy as np
 
-from acquisition.camera import CameraSettings, CameraStateError, Frame, TableSource
-from acquisition.clock import Clock
-from simulators.errors import SimulatorError
-from simulators.renderer import Renderer
+from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, TableSource
+from lasersurf.acquisition.clock import Clock
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.renderer import Renderer
 
 
 class SimulatedCameraError(SimulatorError, ValueError):

@@ -3,7 +3,7 @@
 The mock keeps the board's state (angle in whole motor steps, motion queue, lasers, motor,
 settings) and answers exactly like the firmware: ``ok`` / ``error: <text>`` per line, the
 real-time ``?`` status ``<Idle,MPos:x,y,z,WPos:x,y,z>``, the hello on Ctrl-X. Time comes from an
-injected :class:`~acquisition.clock.Clock`, so with a :class:`~acquisition.clock.VirtualClock` a
+injected :class:`~lasersurf.acquisition.clock.Clock`, so with a :class:`~lasersurf.acquisition.clock.VirtualClock` a
 full revolution takes no wall time. Everything is evaluated lazily at ``clock.now()`` whenever the
 host writes or reads.
 
@@ -39,8 +39,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from acquisition.clock import Clock
-from simulators.errors import SimulatorError
+from lasersurf.acquisition.clock import Clock
+from lasersurf.simulators.errors import SimulatorError
 
 STEPS_PER_REV = 3200
 DEFAULT_SPEED = 180.0  # deg/s

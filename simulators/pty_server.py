@@ -15,8 +15,8 @@ import termios
 import threading
 import tty
 
-from simulators.errors import SimulatorError
-from simulators.firmware import MockFirmware
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.firmware import MockFirmware
 
 POLL = 0.002  # s of wall time between looks at the firmware's scheduled output
 BAUD_CONSTANTS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,

@@ -28,10 +28,10 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from simulators.errors import SimulatorError
-from simulators.scene import PlacedSurface, Scene, sample_bilinear
-from simulators.simrig import SimulatedRig
-from triangulation.rig import CameraModel, rotation_about_z
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.scene import PlacedSurface, Scene, sample_bilinear
+from lasersurf.simulators.simrig import SimulatedRig
+from lasersurf.triangulation.rig import CameraModel, rotation_about_z
 
 SHEET_REACH = 4.0
 """Pixels farther than this many sheet sigmas from a laser's centre plane get no laser light."""

@@ -6,9 +6,9 @@ For tests and ``lasersurf scan --simulate``::
     runner = ScanRunner(plan, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
                         rig=scanner.rig_dict(), recorder=SessionRecorder(out / "session"))
 
-The board is the real :class:`~acquisition.board.HorusBoard` driver on a ``sim://`` port onto a
-:class:`~simulators.firmware.MockFirmware`; the camera is a
-:class:`~simulators.camera.SimulatedCamera` watching that firmware's table and lasers. Its
+The board is the real :class:`~lasersurf.acquisition.board.HorusBoard` driver on a ``sim://`` port onto a
+:class:`~lasersurf.simulators.firmware.MockFirmware`; the camera is a
+:class:`~lasersurf.simulators.camera.SimulatedCamera` watching that firmware's table and lasers. Its
 sensor noise is seeded per table state (angle in motor steps, lasers on), so the same capture
 gives the same frame in any run: a resumed simulated scan reproduces an uninterrupted one
 frame for frame.
@@ -22,16 +22,16 @@ from typing import Any
 import numpy as np
 import serial
 
-from acquisition.board import STEPS_PER_REV, HorusBoard
-from acquisition.camera import CameraSettings, Frame
-from acquisition.clock import Clock, VirtualClock
-from simulators.board import mock_port
-from simulators.camera import SimulatedCamera
-from simulators.errors import SimulatorError
-from simulators.firmware import Faults, MockFirmware
-from simulators.renderer import Renderer
-from simulators.scene import Scene, make_object
-from simulators.simrig import SimulatedRig, ciclop_small
+from lasersurf.acquisition.board import STEPS_PER_REV, HorusBoard
+from lasersurf.acquisition.camera import CameraSettings, Frame
+from lasersurf.acquisition.clock import Clock, VirtualClock
+from lasersurf.simulators.board import mock_port
+from lasersurf.simulators.camera import SimulatedCamera
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.firmware import Faults, MockFirmware
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.simrig import SimulatedRig, ciclop_small
 
 
 class SimulatedScannerError(SimulatorError, ValueError):
@@ -128,7 +128,7 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
     Parameters
     ----------
     rig : SimulatedRig, optional
-        Default :func:`~simulators.simrig.ciclop_small` (480 x 640).
+        Default :func:`~lasersurf.simulators.simrig.ciclop_small` (480 x 640).
     scene : Scene, optional
         Default: ``shape`` of ``object_size`` mm on the platform before the background wall.
     shape : str

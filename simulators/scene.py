@@ -3,7 +3,7 @@
 Frames: an object is built in the *object frame* (the turntable frame at table angle 0: origin at the
 platform centre on the axis, z up, mm), centred on the axis with its bottom on the platform (z = 0).
 The platform disk and the background are fixed in the turntable frame. Targets (calibration
-patterns, :mod:`simulators.targets`) are placed either in the camera frame or on the turntable.
+patterns, :mod:`lasersurf.simulators.targets`) are placed either in the camera frame or on the turntable.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from simulators.errors import SimulatorError
-from triangulation.rig import rotation_about_z
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.triangulation.rig import rotation_about_z
 
 
 class SceneError(SimulatorError, ValueError):

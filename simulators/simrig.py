@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from simulators.errors import SimulatorError
-from triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
 
 
 class SimulatedRigError(SimulatorError, ValueError):
@@ -28,7 +28,7 @@ class LaserSource:
     Parameters
     ----------
     index : int
-        Firmware laser number, matching a :class:`~triangulation.rig.LaserPlane` of the rig.
+        Firmware laser number, matching a :class:`~lasersurf.triangulation.rig.LaserPlane` of the rig.
     position : (3,) tuple of float
         The emitter in the camera frame, mm; it must lie on the laser's plane.
     color : (3,) tuple of float
@@ -62,7 +62,7 @@ class SimParams:
     blur_sigma : float
         Optical blur, Gaussian standard deviation in pixels (0: none).
     noise_seed : int
-        Seed of the renderer's bank of Gaussian noise samples (see :class:`~simulators.renderer.Renderer`).
+        Seed of the renderer's bank of Gaussian noise samples (see :class:`~lasersurf.simulators.renderer.Renderer`).
     """
 
     sources: tuple[LaserSource, ...]

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from simulators.errors import SimulatorError
-from simulators.scene import ImageAlbedo, PlacedSurface, Surface
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.scene import ImageAlbedo, PlacedSurface, Surface
 
 TEXELS_PER_MM = 10.0
 """Texture resolution of generated targets."""

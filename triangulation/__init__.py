@@ -1,5 +1,5 @@
 """Triangulation: laser-line detection, rig calibration and frames-to-grid reconstruction."""
 
-from triangulation.errors import TriangulationError
+from lasersurf.triangulation.errors import TriangulationError
 
 __all__ = ["TriangulationError"]

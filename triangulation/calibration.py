@@ -38,9 +38,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from triangulation.errors import TriangulationError
-from triangulation.laser_line import DetectionConfig, detect_line
-from triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.laser_line import DetectionConfig, detect_line
+from lasersurf.triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
 
 
 class CalibrationError(TriangulationError):

@@ -6,7 +6,7 @@ replayed session. Per laser it keeps, for every step, one triangulated object-fr
 row (NaN where no line was found or the point fell outside the crop cylinder) and the point's
 colour from the background frame.
 
-Grids (:class:`fitting.Grid`):
+Grids (:class:`lasersurf.fitting.Grid`):
 
 - per laser: rows are image rows, bottom of the image first (so the row index grows with the
   height), trimmed to the rows that saw something; columns are the steps in scan order, with their
@@ -29,13 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
-from fitting.atomic_file import atomic_write
-from fitting.grid import Grid
-from fitting.grid_io import write_grid
-from triangulation.errors import TriangulationError
-from triangulation.laser_line import DetectionConfig, LineDetection, detect_line
-from triangulation.rig import RigModel
-from triangulation.triangulate import Cylinder, laser_mask, triangulate
+from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.grid_io import write_grid
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.laser_line import DetectionConfig, LineDetection, detect_line
+from lasersurf.triangulation.rig import RigModel
+from lasersurf.triangulation.triangulate import Cylinder, laser_mask, triangulate
 
 FULL_TURN = 360.0
 MIN_ROW_COVERAGE = 0.25
@@ -56,7 +56,7 @@ class ReconstructionConfig:
         Points outside it are dropped.
     mask_to_crop : bool
         Look for each laser's line only where it can fall on the crop cylinder
-        (:func:`~triangulation.triangulate.laser_mask`).
+        (:func:`~lasersurf.triangulation.triangulate.laser_mask`).
     undistort : bool
         Undistort pixels before triangulating (always, except to measure what it gains).
     max_gap : float

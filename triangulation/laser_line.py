@@ -7,7 +7,7 @@ the threshold only the above-threshold pixels are handled):
    colour channel (``red``, ``cr`` - YCrCb's red-difference, or ``max`` of B, G, R), negative
    values clipped to 0.
 2. Region of interest: a rectangle and/or a boolean mask (e.g. the laser plane's footprint in the
-   crop cylinder, :func:`triangulation.triangulate.laser_mask`); everything outside is zeroed.
+   crop cylinder, :func:`lasersurf.triangulation.triangulate.laser_mask`); everything outside is zeroed.
 3. Threshold: fixed (digital numbers) or automatic (Otsu on the difference image, never below the
    fixed value). A 1 x 3 closing (done on the runs) bridges dropouts of up to two pixels.
 4. Segments: the runs of above-threshold pixels of each row. Runs narrower than ``min_width`` or
@@ -35,7 +35,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from triangulation.errors import TriangulationError
+from lasersurf.triangulation.errors import TriangulationError
 
 CHANNELS = ("red", "cr", "max")
 METHODS = ("gaussian", "parabolic", "com")

@@ -41,7 +41,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from triangulation.errors import TriangulationError
+from lasersurf.triangulation.errors import TriangulationError
 
 UNIT_TOLERANCE = 1e-6
 """Largest accepted deviation of a normal's length, or of R^T R, from the identity."""

@@ -1,7 +1,7 @@
 """From detected laser pixels to 3-D points in the object frame.
 
 Each pixel is undistorted (``cv2.undistortPoints`` run to convergence, via
-:meth:`triangulation.rig.CameraModel.rays`), its ray from the camera centre meets the laser's
+:meth:`lasersurf.triangulation.rig.CameraModel.rays`), its ray from the camera centre meets the laser's
 plane, the camera-frame point goes to the turntable frame and is turned back by the step's table
 angle into the object frame (the turntable frame at angle 0). A :class:`Cylinder` crop then drops
 the platform and the background.
@@ -15,8 +15,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from triangulation.errors import TriangulationError
-from triangulation.rig import RigModel
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.rig import RigModel
 
 
 class CropError(TriangulationError, ValueError):

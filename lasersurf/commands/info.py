@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from acquisition.session import SessionReader
+from lasersurf.acquisition.session import SessionReader
 
 EPILOG = """examples:
   lasersurf info out/scan/session

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lasersurf.config import ConfigError, ScannerConfig, load_config
-from triangulation.rig import RigModel
+from lasersurf.triangulation.rig import RigModel
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:

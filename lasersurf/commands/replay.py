@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from acquisition.session import SessionReader
+from lasersurf.acquisition.session import SessionReader
 from lasersurf.commands.options import add_config_options, apply_overrides, log_summary, rig_from
 from lasersurf.config import load_config
 from lasersurf.scanning import recorded_config, replay_session

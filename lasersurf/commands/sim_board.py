@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from acquisition.clock import SystemClock
-from simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
-from simulators.pty_server import BAUD_CONSTANTS, PtyServer
+from lasersurf.acquisition.clock import SystemClock
+from lasersurf.simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
+from lasersurf.simulators.pty_server import BAUD_CONSTANTS, PtyServer
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

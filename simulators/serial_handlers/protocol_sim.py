@@ -18,8 +18,8 @@ import urllib.parse
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from acquisition.clock import Clock, SystemClock, VirtualClock
-from simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
+from lasersurf.acquisition.clock import Clock, SystemClock, VirtualClock
+from lasersurf.simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
 
 POLL = 0.005  # s: wait step when nothing is scheduled (another thread may write meanwhile)
 FIRMWARE_BAUDRATE = 115200

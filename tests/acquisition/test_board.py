@@ -9,7 +9,7 @@ import pytest
 import serial
 from serial.serialutil import SerialBase
 
-from acquisition.board import (
+from lasersurf.acquisition.board import (
     Board,
     BoardAlarmError,
     BoardArgumentError,
@@ -26,8 +26,8 @@ from acquisition.board import (
     format_number,
     move_time,
 )
-from acquisition.clock import VirtualClock
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.acquisition.errors import AcquisitionError
 
 HELLO = b"\r\nHorus 0.2 ['$' for help]\r\n"
 OK = b"ok\r\n"
@@ -440,7 +440,7 @@ def test_close_reports_a_laser_that_did_not_confirm() -> None:
 
 def test_context_manager_keeps_the_original_error_when_close_fails(caplog: pytest.LogCaptureFixture) -> None:
     port = ScriptedPort(CONNECT + [(b"M17\n", b"error: Unsupported command\r\n")], disconnect_at=len(CONNECT) + 1)
-    with caplog.at_level(logging.ERROR, logger="acquisition.board"):
+    with caplog.at_level(logging.ERROR, logger="lasersurf.acquisition.board"):
         with pytest.raises(FirmwareError):
             with HorusBoard(port, clock=VirtualClock()) as board:
                 board.motor_on()
@@ -460,8 +460,8 @@ def test_context_manager_raises_close_failure_when_nothing_else_failed() -> None
 @pytest.mark.hardware
 def test_real_board_handshake_move_and_lasers(request: pytest.FixtureRequest) -> None:
     """Needs ``--port`` (a device such as /dev/ttyUSB0, or any pyserial URL)."""
-    import simulators  # noqa: F401  (lets --port take a sim:// URL for a rehearsal)
-    from acquisition.board import open_board
+    from lasersurf import simulators  # noqa: F401  (lets --port take a sim:// URL for a rehearsal)
+    from lasersurf.acquisition.board import open_board
 
     url = request.config.getoption("--port")
     with open_board(url) as board:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from acquisition.calibration_plan import held_views_plan, turntable_plan
-from acquisition.plan import PlanError
+from lasersurf.acquisition.calibration_plan import held_views_plan, turntable_plan
+from lasersurf.acquisition.plan import PlanError
 
 
 def test_turntable_plan_defaults_sweep_minus_60_to_60_in_10_deg() -> None:

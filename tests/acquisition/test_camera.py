@@ -8,15 +8,15 @@ import cv2
 import numpy as np
 import pytest
 
-from acquisition.camera import (
+from lasersurf.acquisition.camera import (
     CameraSettings,
     CameraStateError,
     CameraUnavailableError,
     NoFrameError,
     OpenCVCamera,
 )
-from acquisition.clock import VirtualClock
-from acquisition.errors import AcquisitionError
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.acquisition.errors import AcquisitionError
 
 
 def frames(n: int = 6, size: tuple[int, int] = (64, 48)) -> list[np.ndarray]:

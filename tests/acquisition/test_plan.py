@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.errors import AcquisitionError
-from acquisition.plan import PlanError, ScanPlan
+from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.acquisition.plan import PlanError, ScanPlan
 
 
 def test_defaults_are_a_full_turn_of_200_steps_with_background_and_two_lasers() -> None:

@@ -12,30 +12,30 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquisition.documents import Document, Event, Start, Stop
-from acquisition.plan import ScanPlan
-from acquisition.resume import ResumeConfirmationError, ResumeError, resume_scan
-from acquisition.runner import ScanRunner
-from acquisition.session import SessionReader, SessionRecorder
-from simulators.renderer import Renderer
-from simulators.rig_session import simulated_scanner
-from simulators.scene import Scene, make_object
-from simulators.simrig import ciclop
+from lasersurf.acquisition.documents import Document, Event, Start, Stop
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.resume import ResumeConfirmationError, ResumeError, resume_scan
+from lasersurf.acquisition.runner import ScanRunner
+from lasersurf.acquisition.session import SessionReader, SessionRecorder
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.rig_session import simulated_scanner
+from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.simrig import ciclop
 
 PLAN = ScanPlan(steps_per_revolution=6, lasers=(1, 2), settle_s=0.05, discard_frames=1)
 REPO = Path(__file__).resolve().parents[2]
 
 CHILD = textwrap.dedent("""
     import os, signal, sys, threading
-    import simulators
-    from acquisition import session as session_module
-    from acquisition.plan import ScanPlan
-    from acquisition.runner import ScanRunner
-    from acquisition.session import SessionRecorder
-    from simulators.renderer import Renderer
-    from simulators.rig_session import simulated_scanner
-    from simulators.scene import Scene, make_object
-    from simulators.simrig import ciclop
+    from lasersurf import simulators
+    from lasersurf.acquisition import session as session_module
+    from lasersurf.acquisition.plan import ScanPlan
+    from lasersurf.acquisition.runner import ScanRunner
+    from lasersurf.acquisition.session import SessionRecorder
+    from lasersurf.simulators.renderer import Renderer
+    from lasersurf.simulators.rig_session import simulated_scanner
+    from lasersurf.simulators.scene import Scene, make_object
+    from lasersurf.simulators.simrig import ciclop
 
     directory, plan_file, mode, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
     count = [0]

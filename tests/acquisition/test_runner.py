@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError
-from acquisition.documents import Document, Event, Start, Stop
-from acquisition.plan import ScanPlan
-from acquisition.runner import BackgroundConsumer, ScanError, ScanRunner
-from acquisition.session import ReplayCamera, SessionReader, SessionRecorder, replay
-from simulators.firmware import LASER_AUTO_OFF, Faults
-from simulators.renderer import Renderer
-from simulators.rig_session import SimulatedScanner, simulated_scanner
-from simulators.scene import Scene, make_object
-from simulators.simrig import ciclop
+from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError
+from lasersurf.acquisition.documents import Document, Event, Start, Stop
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.runner import BackgroundConsumer, ScanError, ScanRunner
+from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder, replay
+from lasersurf.simulators.firmware import LASER_AUTO_OFF, Faults
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.rig_session import SimulatedScanner, simulated_scanner
+from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.simrig import ciclop
 
 PLAN = ScanPlan(steps_per_revolution=4, lasers=(1, 2), settle_s=0.1, discard_frames=1)
 

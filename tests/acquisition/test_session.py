@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquisition.documents import (
+from lasersurf.acquisition.documents import (
     FORMAT_VERSION,
     Event,
     Resume,
@@ -21,8 +21,8 @@ from acquisition.documents import (
     to_dict,
     to_line,
 )
-from acquisition.plan import ScanPlan
-from acquisition.session import (
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.session import (
     JOURNAL,
     FrameHashError,
     MissingFrameError,

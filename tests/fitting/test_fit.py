@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fitting import BezierSurface, FitParameterError, GridError, fit, measure_continuity
-from fitting.adaptive import ACCEPTED, FLAGGED
-from fitting.grid import Grid
-from fitting.grid_io import read_grid
-from fitting.synthetic import sphere, sphere_distance, vase
+from lasersurf.fitting import BezierSurface, FitParameterError, GridError, fit, measure_continuity
+from lasersurf.fitting.adaptive import ACCEPTED, FLAGGED
+from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.grid_io import read_grid
+from lasersurf.fitting.synthetic import sphere, sphere_distance, vase
 
 
 def patch_errors(result) -> list[np.ndarray]:
@@ -211,8 +211,8 @@ def test_noise_with_robust_quantile_needs_fewer_patches():
     assert strict.report()["final"]["unaccepted"] > 0  # outliers no patch passes near are flagged
 
 
-def test_bunny_range_grid_fits_at_half_a_millimetre(shared_data):
-    grid = read_grid(shared_data / "stanford-bunny-range" / "bun000.ply")
+def test_bunny_range_grid_fits_at_half_a_millimetre(data_dir):
+    grid = read_grid(data_dir / "stanford-bunny-range" / "bun000.ply")
     assert grid.shape == (400, 512) and grid.valid_count == 40256 and grid.units == "m"
     threshold = 0.0005
     result = fit(grid, threshold=threshold)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fitting.errors import GridFileError
-from fitting.grid import Grid
-from fitting.grid_io import read_grid, write_grid
+from lasersurf.fitting.errors import GridFileError
+from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.grid_io import read_grid, write_grid
 
 BUNNY = "stanford-bunny-range/bun000.ply"
 
@@ -161,8 +161,8 @@ def test_ply_units_rule(tmp_path: Path, lines, expected: str) -> None:
 # -- the real bunny ----------------------------------------------------------------------------
 
 
-def test_stanford_bunny_range_grid(shared_data: Path) -> None:
-    path = shared_data / BUNNY
+def test_stanford_bunny_range_grid(data_dir: Path) -> None:
+    path = data_dir / BUNNY
     grid = read_grid(path)
     assert grid.shape == (400, 512)
     assert grid.valid_count == 40256
@@ -184,8 +184,8 @@ def test_stanford_bunny_range_grid(shared_data: Path) -> None:
     assert np.all(np.diff(mean_x) > 0)
 
 
-def test_bunny_round_trips_through_binary_ply(shared_data: Path, tmp_path: Path) -> None:
-    grid = read_grid(shared_data / BUNNY)
+def test_bunny_round_trips_through_binary_ply(data_dir: Path, tmp_path: Path) -> None:
+    grid = read_grid(data_dir / BUNNY)
     write_grid(grid, tmp_path / "b.ply")
     back = read_grid(tmp_path / "b.ply")
     np.testing.assert_array_equal(back.points, grid.points)

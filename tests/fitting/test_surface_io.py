@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fitting import fit
-from fitting.surface import BezierSurface
-from fitting.surface_io import (
+from lasersurf.fitting import fit
+from lasersurf.fitting.surface import BezierSurface
+from lasersurf.fitting.surface_io import (
     SurfaceIOError,
     read_surface_json,
     vertex_normals,
@@ -19,7 +19,7 @@ from fitting.surface_io import (
     write_surface_json,
     write_surface_obj,
 )
-from fitting.synthetic import sphere
+from lasersurf.fitting.synthetic import sphere
 
 # 9 x 9 open grid: three level-0 patches of 4 x 4 cells and four level-1 patches of 2 x 2
 CELLS = np.array(
@@ -309,7 +309,7 @@ def test_preview_png(tmp_path: Path, sphere_fit, cubic_surface: BezierSurface) -
 
 
 def test_preview_turns_rows_upwards_and_faces_the_front(cubic_surface: BezierSurface, sphere_fit) -> None:
-    from fitting.surface_io import _preview_view
+    from lasersurf.fitting.surface_io import _preview_view
 
     # the cubic surface's rows run mostly along +y and its front (S_v x S_u ~ x cross y) is ~ +z
     rotation, elev, azim = _preview_view(cubic_surface.control_nets)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fitting.errors import GridError
-from fitting.grid import Grid
-from fitting.synthetic import (
+from lasersurf.fitting.errors import GridError
+from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.synthetic import (
     BUILTINS,
     builtin,
     cylinder,

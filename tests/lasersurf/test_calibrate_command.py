@@ -10,7 +10,7 @@ import pytest
 
 from lasersurf.calibrating import camera_toml, intrinsics_errors, load_camera, rig_errors
 from lasersurf.cli import main
-from triangulation.rig import RigModel
+from lasersurf.triangulation.rig import RigModel
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-small.toml"
 SMALL = ["--config", str(CONFIG)]
@@ -115,7 +115,7 @@ def test_user_mistakes_are_one_line_errors(argv: list[str], message: str, tmp_pa
 
 def test_missing_port_and_origin_height_are_refused(tmp_path: Path, capsys) -> None:
     camera = tmp_path / "camera.toml"
-    from simulators.simrig import ciclop_small
+    from lasersurf.simulators.simrig import ciclop_small
 
     camera.write_text(camera_toml(ciclop_small().rig.camera))
     argv = ["calibrate", "lasers", "--camera-calibration", str(camera), "-o", str(tmp_path / "out")]

@@ -11,9 +11,9 @@ import cv2
 import open3d as o3d
 import pytest
 
-from fitting.grid_io import write_grid
-from fitting.surface_io import read_surface_json
-from fitting.synthetic import sphere
+from lasersurf.fitting.grid_io import write_grid
+from lasersurf.fitting.surface_io import read_surface_json
+from lasersurf.fitting.synthetic import sphere
 from lasersurf.cli import main
 
 

@@ -9,10 +9,10 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from fitting.grid_io import read_grid
-from fitting.surface_io import read_surface_json
+from lasersurf.fitting.grid_io import read_grid
+from lasersurf.fitting.surface_io import read_surface_json
 from lasersurf.cli import main
-from triangulation.rig import RigModel
+from lasersurf.triangulation.rig import RigModel
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-small.toml"
 THRESHOLD = 0.2

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-import simulators  # noqa: F401  (registers sim://)
-from acquisition.board import (
+from lasersurf import simulators  # noqa: F401  (registers sim://)
+from lasersurf.acquisition.board import (
     BoardDisconnectedError,
     BoardError,
     BoardResetError,
@@ -19,9 +19,9 @@ from acquisition.board import (
     move_time,
     open_board,
 )
-from acquisition.clock import VirtualClock
-from simulators.board import mock_port
-from simulators.firmware import STEPS_PER_REV, Faults
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.simulators.board import mock_port
+from lasersurf.simulators.firmware import STEPS_PER_REV, Faults
 
 STEP = 360.0 / STEPS_PER_REV
 

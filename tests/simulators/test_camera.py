@@ -7,13 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from acquisition.camera import CameraSettings, CameraStateError
-from acquisition.clock import VirtualClock
-from simulators.camera import SimulatedCamera, SimulatedCameraError
-from simulators.firmware import MockFirmware
-from simulators.renderer import Renderer
-from simulators.scene import Scene, box
-from simulators.simrig import ciclop_small
+from lasersurf.acquisition.camera import CameraSettings, CameraStateError
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.simulators.camera import SimulatedCamera, SimulatedCameraError
+from lasersurf.simulators.firmware import MockFirmware
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, box
+from lasersurf.simulators.simrig import ciclop_small
 
 
 @dataclass(frozen=True)

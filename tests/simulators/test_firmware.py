@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from acquisition.clock import VirtualClock
-from simulators.errors import SimulatorError
-from simulators.firmware import (
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.firmware import (
     STEPS_PER_REV,
     Faults,
     FaultSpecError,

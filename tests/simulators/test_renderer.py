@@ -9,10 +9,10 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from simulators.renderer import Renderer, RenderError, pixel_rays
-from simulators.scene import Scene, SceneError, cylinder, make_object, sphere, vase
-from simulators.simrig import ciclop_small
-from triangulation.rig import RigModel
+from lasersurf.simulators.renderer import Renderer, RenderError, pixel_rays
+from lasersurf.simulators.scene import Scene, SceneError, cylinder, make_object, sphere, vase
+from lasersurf.simulators.simrig import ciclop_small
+from lasersurf.triangulation.rig import RigModel
 
 
 def gaussian_peaks(channel: np.ndarray, rows: np.ndarray, cols: np.ndarray, half: int = 3) -> np.ndarray:

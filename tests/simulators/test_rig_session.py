@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import simulators  # noqa: F401 - registers sim://
-from acquisition.clock import VirtualClock
-from simulators.firmware import Faults
-from simulators.renderer import Renderer
-from simulators.rig_session import SimulatedScannerError, simulated_scanner
-from simulators.scene import Scene, make_object
-from simulators.simrig import ciclop
+from lasersurf import simulators  # noqa: F401 - registers sim://
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.simulators.firmware import Faults
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.rig_session import SimulatedScannerError, simulated_scanner
+from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.simrig import ciclop
 
 
 @pytest.fixture(scope="module")

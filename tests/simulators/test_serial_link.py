@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import pytest
 import serial
 
-import simulators  # noqa: F401  (registers sim://)
-from acquisition.clock import VirtualClock
-from simulators.firmware import Faults, MockFirmware, trapezoid_time
-from simulators.pty_server import PtyServer
+from lasersurf import simulators  # noqa: F401  (registers sim://)
+from lasersurf.acquisition.clock import VirtualClock
+from lasersurf.simulators.firmware import Faults, MockFirmware, trapezoid_time
+from lasersurf.simulators.pty_server import PtyServer
 
 HELLO = b"\r\nHorus 0.2 ['$' for help]\r\n"
 

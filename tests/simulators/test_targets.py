@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from simulators.renderer import Renderer
-from simulators.scene import Scene, sphere
-from simulators.simrig import SimulatedRig, ciclop
-from simulators.targets import Target, TargetError, charuco, chessboard, held, standing, standing_pose
-from triangulation.rig import rotation_about_z
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, sphere
+from lasersurf.simulators.simrig import SimulatedRig, ciclop
+from lasersurf.simulators.targets import Target, TargetError, charuco, chessboard, held, standing, standing_pose
+from lasersurf.triangulation.rig import rotation_about_z
 
 POSES = [np.array([0.25, -0.35, 0.05]), np.array([-0.3, 0.4, 0.1])]
 

@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from simulators.renderer import Renderer
-from simulators.scene import Scene, sphere
-from simulators.simrig import ciclop, ciclop_small
-from simulators.targets import Target, charuco, chessboard, held, standing
-from triangulation.calibration import (
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, sphere
+from lasersurf.simulators.simrig import ciclop, ciclop_small
+from lasersurf.simulators.targets import Target, charuco, chessboard, held, standing
+from lasersurf.triangulation.calibration import (
     CalibrationError,
     CharucoPattern,
     ChessboardPattern,
@@ -23,8 +23,8 @@ from triangulation.calibration import (
     calibrate_rig,
     fit_plane,
 )
-from triangulation.grid_builder import GridBuilder
-from triangulation.rig import CameraModel, RigModel
+from lasersurf.triangulation.grid_builder import GridBuilder
+from lasersurf.triangulation.rig import CameraModel, RigModel
 
 LIFT = 2.0
 BRIGHT = 4.0  # pattern frames at 4x the scan exposure (calibration captures use a longer exposure)

@@ -7,14 +7,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import fitting
-from fitting.grid_io import read_grid
-from simulators.renderer import Renderer
-from simulators.scene import Scene, sphere
-from simulators.simrig import SimulatedRig, ciclop_small
-from triangulation.grid_builder import GridBuildError, GridBuilder, ReconstructionConfig, is_full_turn
-from triangulation.rig import CameraModel, RigModel
-from triangulation.triangulate import CropError, Cylinder, laser_mask, triangulate
+from lasersurf import fitting
+from lasersurf.fitting.grid_io import read_grid
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, sphere
+from lasersurf.simulators.simrig import SimulatedRig, ciclop_small
+from lasersurf.triangulation.grid_builder import GridBuildError, GridBuilder, ReconstructionConfig, is_full_turn
+from lasersurf.triangulation.rig import CameraModel, RigModel
+from lasersurf.triangulation.triangulate import CropError, Cylinder, laser_mask, triangulate
 
 RADIUS = 30.0
 

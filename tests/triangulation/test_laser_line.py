@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from simulators.renderer import LitPoints, Renderer
-from simulators.scene import Scene, vase
-from simulators.simrig import ciclop_small
-from triangulation.laser_line import DetectionConfig, DetectionError, detect_line
+from lasersurf.simulators.renderer import LitPoints, Renderer
+from lasersurf.simulators.scene import Scene, vase
+from lasersurf.simulators.simrig import ciclop_small
+from lasersurf.triangulation.laser_line import DetectionConfig, DetectionError, detect_line
 
 
 def column_errors(det, truth: LitPoints) -> tuple[np.ndarray, float]:

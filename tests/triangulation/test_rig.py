@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from triangulation.errors import TriangulationError
-from triangulation.rig import (
+from lasersurf.triangulation.errors import TriangulationError
+from lasersurf.triangulation.rig import (
     CameraModel,
     LaserPlane,
     PlatformPose,
