@@ -3,11 +3,15 @@
 fitting and acquisition import no other stage; triangulation may import fitting; simulators may
 import acquisition and triangulation; only ``lasersurf/`` (the wiring) joins them all. The stages
 are installed as ``lasersurf.<stage>``: the bare top-level names must never be imported.
+
+One module is no stage: ``lasersurf.loader``, the strict loader every stage loads its options and
+documents with. Any stage may import it; it imports only the standard library.
 """
 
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,6 +24,7 @@ ALLOWED = {
     "triangulation": {"fitting"},
     "simulators": {"acquisition", "triangulation"},
 }
+FOUNDATION = {"lasersurf.loader"}
 
 
 def _module_name(path: Path, stage: str) -> str:
@@ -57,7 +62,7 @@ def _sources(folder: str) -> list[Path]:
 
 @pytest.mark.parametrize("stage", STAGES)
 def test_stage_imports_only_what_the_rules_allow(stage: str) -> None:
-    allowed = {f"lasersurf.{s}" for s in ALLOWED[stage] | {stage}}
+    allowed = {f"lasersurf.{s}" for s in ALLOWED[stage] | {stage}} | FOUNDATION
     bad = []
     for path in _sources(stage):
         for line, name in _imports(path.read_text(), _module_name(path, stage)):
@@ -69,6 +74,13 @@ def test_stage_imports_only_what_the_rules_allow(stage: str) -> None:
                 if head not in allowed:
                     bad.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
     assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("module", sorted(FOUNDATION))
+def test_the_foundation_imports_only_the_standard_library(module: str) -> None:
+    path = ROOT / Path(*module.split(".")).with_suffix(".py")
+    names = [name for _, name in _imports(path.read_text(), module)]
+    assert names and all(name.split(".")[0] in sys.stdlib_module_names | {"__future__"} for name in names), names
 
 
 @pytest.mark.parametrize("folder", ["lasersurf", "tests", "benchmarks"])
