@@ -15,6 +15,10 @@ The table's origin is re-established before the board is zeroed again:
   was **reset** and its position is lost. The user must put the table back where the scan
   started and say so (``confirm_reset=True``, the CLI's confirmation flag);
   :class:`ResumeConfirmationError` explains this.
+- The position is also in doubt, and confirmation needed, when the interrupted scan's stop
+  document says the board rebooted, raised an alarm, lost its link or its motor stalled
+  (:func:`position_doubt`), and when the board stands at 0 while the scan may have left the table
+  elsewhere: a board that restarted stands at 0 too, and its status cannot tell the two apart.
 """
 
 from __future__ import annotations
@@ -28,10 +32,18 @@ from pathlib import Path
 
 import serial
 
-from lasersurf.acquisition.board import BoardDisconnectedError, BoardTimeoutError, HorusBoard, move_time
+from lasersurf.acquisition.board import (
+    BoardAlarmError,
+    BoardDisconnectedError,
+    BoardResetError,
+    BoardTimeoutError,
+    HorusBoard,
+    MotorStuckError,
+    move_time,
+)
 from lasersurf.acquisition.camera import Camera
 from lasersurf.acquisition.clock import Clock
-from lasersurf.acquisition.documents import Consumer, SessionError
+from lasersurf.acquisition.documents import Consumer, SessionError, Stop
 from lasersurf.acquisition.runner import ScanResult, ScanRunner, table_position
 from lasersurf.acquisition.session import PNG_COMPRESSION, SessionReader, SessionRecorder
 
@@ -124,8 +136,29 @@ def probe_board(port: serial.SerialBase, *, clock: Clock, timeout: float = 3.0,
         raise BoardDisconnectedError(f"{name}: link lost while asking the board for its status: {exc}") from exc
 
 
+#: Stop reasons (the failure's class name) after which the board's position cannot be trusted.
+POSITION_LOST = {
+    BoardResetError.__name__: "the board rebooted",
+    BoardAlarmError.__name__: "the board raised an alarm (a move may have been cut short)",
+    BoardDisconnectedError.__name__: "the board's link was lost (it may have been unplugged or restarted)",
+    MotorStuckError.__name__: "a move did not finish (the motor may have stalled)",
+}
+
+
+def position_doubt(stop: Stop | None) -> str | None:
+    """Why the interrupted scan's stop document puts the board's position in doubt (None: it does not).
+
+    The runner records a failure as ``"<ErrorClass>: <message>"``; :data:`POSITION_LOST` lists the
+    classes after which a board's step count may no longer match the table.
+    """
+    if stop is None:
+        return None
+    name = stop.reason.split(":", 1)[0].strip()
+    return POSITION_LOST.get(name)
+
+
 def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequence[float], *,
-                       confirm_reset: bool) -> dict[str, object]:
+                       confirm_reset: bool, doubt: str | None = None) -> dict[str, object]:
     """Connect ``board`` so that its zero is the session's origin; returns what was done.
 
     Parameters
@@ -138,10 +171,16 @@ def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequenc
         Positions (degrees from the origin) where the interrupted scan may have left the table.
     confirm_reset : bool
         The user confirms the table stands at the origin (needed when the position was lost).
+    doubt : str, optional
+        Why the position cannot be trusted whatever the board says (:func:`position_doubt`).
     """
     half_step = 180.0 / board.steps_per_rev
-    kept = (not probe.hello_seen and probe.state == "Idle"
-            and any(abs(probe.position_deg - c) <= half_step for c in candidates))
+    at_candidate = any(abs(probe.position_deg - c) <= half_step for c in candidates)
+    elsewhere = [c for c in candidates if abs(c) > half_step]
+    if doubt is None and probe.position_deg == 0.0 and elsewhere:
+        doubt = (f"it stands at 0 deg, where a restarted board stands too, and the scan may have left the table at "
+                 f"{' or '.join(f'{c:.4f}' for c in elsewhere)} deg")
+    kept = doubt is None and not probe.hello_seen and probe.state == "Idle" and at_candidate
     info: dict[str, object] = {"state": probe.state, "found_deg": probe.position_deg, "hello_seen": probe.hello_seen}
     if kept:
         position = table_position(probe.position_deg, board.steps_per_rev)
@@ -154,16 +193,19 @@ def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequenc
         info.update(position="kept", homed_by_deg=back, confirmed=False)
         log.info("board kept its position (%.4f deg): table turned back to the origin", position)
         return info
-    why = ("it printed its hello (it reset)" if probe.hello_seen else
+    why = (doubt if doubt is not None and at_candidate else
+           "it printed its hello (it reset)" if probe.hello_seen else
            f"it is in state {probe.state}" if probe.state != "Idle" else
            f"it stands at {probe.position_deg:.3f} deg, expected one of "
            f"{', '.join(f'{c:.4f}' for c in candidates)} deg")
     if not confirm_reset:
+        doubted = doubt is not None and at_candidate
+        lost = "the board's position is in doubt" if doubted else "the board lost the scan's position"
         raise ResumeConfirmationError(
-            f"{board.name}: the board lost the scan's position ({why}); turn the table back to where the scan "
+            f"{board.name}: {lost} ({why}); turn the table back to where the scan "
             "started and confirm it to resume (confirm_reset=True, --confirm-reset)")
     board.connect()
-    info.update(position="reset", homed_by_deg=0.0, confirmed=True)
+    info.update(position="reset", homed_by_deg=0.0, confirmed=True, why=why)
     log.warning("board was reset (%s); the user confirmed the table is at the origin", why)
     return info
 
@@ -200,7 +242,8 @@ def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock
     """
     reader = SessionReader(session)
     if reader.complete:
-        raise ResumeError(f"{reader.directory}: the scan finished successfully; nothing to resume")
+        raise ResumeError(f"{reader.directory}: the scan finished successfully; nothing to resume (if its outputs "
+                          f"are missing, make them from the recording: lasersurf replay {reader.directory} -o OUTDIR)")
     reader.verify()
     plan = reader.plan
     first = reader.first_incomplete_step()
@@ -210,7 +253,8 @@ def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock
         candidates.add(0.0)
     probe = probe_board(board.port, clock=clock, timeout=board.hello_timeout,
                         motion_timeout=2.0 * move_time(360.0, board.speed, board.acceleration) + 2.0)
-    info = reestablish_origin(board, probe, sorted(candidates), confirm_reset=confirm_reset)
+    info = reestablish_origin(board, probe, sorted(candidates), confirm_reset=confirm_reset,
+                              doubt=position_doubt(reader.stop))
     previous = reader.stop.reason if reader.stop is not None else "no stop document (the process was interrupted)"
     recorder = SessionRecorder(reader.directory, append=True, compression=compression)
     runner = ScanRunner(plan, board=board, camera=camera, clock=clock, recorder=recorder, consumers=consumers,

@@ -12,10 +12,10 @@ consumer*, each running on its own thread behind a bounded queue (capture waits 
 queue is full; a failing processing consumer is reported in the result and gets no more
 documents, the scan goes on).
 
-Ctrl-C, an exception or a board fault: every laser off and the motor off (closing the board,
-which resets it first, if a command fails), then a ``stop`` document with ``exit_status``
-``abort`` or ``fail`` and the reason; the error is then raised (:class:`ScanError`, or the
-``KeyboardInterrupt`` itself).
+Ctrl-C (or a :class:`TerminatedError`), an exception or a board fault: every laser off and the
+motor off (closing the board, which resets it first, if a command fails), then a ``stop``
+document with ``exit_status`` ``abort`` or ``fail`` and the reason; the error is then raised
+(:class:`ScanError`, or the ``KeyboardInterrupt`` itself).
 """
 
 from __future__ import annotations
@@ -45,6 +45,11 @@ from lasersurf.acquisition.session import PNG_COMPRESSION, RecorderError, encode
 log = logging.getLogger(__name__)
 
 SOFTWARE = "lasersurf"
+
+
+class TerminatedError(KeyboardInterrupt):
+    """The process was asked to stop (SIGTERM): the scan ends as after Ctrl-C (lasers off, stop
+    document), its reason the message of this exception."""
 
 
 class ScanError(AcquisitionError):
@@ -367,7 +372,8 @@ class ScanRunner:
                 pipeline.submit(doc, record=record, process=process)
             self._steps(pipeline, bar, from_step, seq)
         except KeyboardInterrupt as exc:
-            status, reason, failure = "abort", "interrupted (Ctrl-C)", exc
+            reason = str(exc) if isinstance(exc, TerminatedError) else "interrupted (Ctrl-C)"
+            status, failure = "abort", exc
         except Exception as exc:
             status, failure = "fail", exc
             reason = f"{type(exc).__name__}: {exc}"

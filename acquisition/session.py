@@ -5,11 +5,14 @@ A session is a directory::
     session.jsonl       one document per line (see :mod:`lasersurf.acquisition.documents`)
     frames/             one lossless PNG per capture, named by step and laser
 
-Durability (the recorder): a frame is encoded, written to a temporary name in ``frames/``,
-fsynced, renamed to its final name and the directory fsynced *before* its event line is appended
-to ``session.jsonl`` (one ``write``), which is then fsynced. A process killed at any point
-therefore leaves complete lines whose frames exist, plus at most one torn last line and stray
-temporary files, both of which the reader ignores (and :meth:`SessionRecorder.append` cleans).
+Durability (the recorder): ``session.jsonl`` comes into being with its start line (written to a
+temporary file, fsynced, linked to its name), so a journal never exists without one. A frame is
+encoded, written to a temporary name in ``frames/``, fsynced, renamed to its final name and the
+directory fsynced *before* its event line is appended to ``session.jsonl`` (one ``write``), which
+is then fsynced. A process killed at any point therefore leaves either no journal (nothing was
+recorded: a new recorder takes the directory over) or complete lines whose frames exist, plus at
+most one torn last line and stray temporary files, both of which the reader ignores (and a
+recorder continuing the session cleans).
 
 The reader refuses what cannot be trusted, naming it: a malformed line other than a torn last
 one, an event whose frame is missing or whose SHA-256 differs, a frame name that leaves the
@@ -53,6 +56,8 @@ JOURNAL = "session.jsonl"
 FRAMES = "frames"
 TMP_SUFFIX = ".tmp"
 PNG_COMPRESSION = 1  # zlib level: fast; PNG stays lossless at any level
+NOTHING_RECORDED = ("{directory}: no scan was recorded here (it stopped before its start document); start the scan "
+                    "again: a new scan takes this folder over")
 
 
 class MissingFrameError(SessionError):
@@ -116,6 +121,26 @@ def safe_path(directory: Path, name: str, *, where: str) -> Path:
     return path
 
 
+def unstarted(directory: Path) -> bool:
+    """True for a directory that records no scan: empty, or left by a recorder stopped before its start
+    line was written (an empty ``frames/``, temporary files, a journal without one complete line)."""
+    if not directory.is_dir() or directory.is_symlink():
+        return False
+    for entry in directory.iterdir():
+        if entry.name == FRAMES and entry.is_dir() and not entry.is_symlink():
+            if any(not p.name.endswith(TMP_SUFFIX) for p in entry.iterdir()):
+                return False
+        elif entry.name.startswith(f".{JOURNAL}") and entry.name.endswith(TMP_SUFFIX):
+            continue
+        elif entry.name == JOURNAL and entry.is_file() and not entry.is_symlink():
+            with open(entry, "rb") as fh:
+                if b"\n" in fh.read(1 << 20):  # at least one complete line: a session
+                    return False
+        else:
+            return False
+    return True
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -151,6 +176,7 @@ class SessionRecorder:
         self.journal = self.directory / JOURNAL
         self.compression = compression
         self._closed = False
+        self._fd: int | None = None
         if append:
             if not self.journal.is_file():
                 raise RecorderError(f"{self.journal}: no session to append to")
@@ -158,17 +184,37 @@ class SessionRecorder:
             self.frames.mkdir(exist_ok=True)
             for stray in self.frames.glob(f".*{TMP_SUFFIX}"):
                 stray.unlink()
+            self._fd = os.open(self.journal, os.O_WRONLY | os.O_APPEND)
             self._started = True
         else:
-            if self.directory.exists() and (not self.directory.is_dir() or any(self.directory.iterdir())):
+            if self.directory.exists() and not unstarted(self.directory):
                 raise RecorderError(f"{self.directory}: expected a new or empty directory for the session "
                                     "(resume an interrupted one instead)")
+            leftovers = [self.journal, *self.directory.glob(f".{JOURNAL}*{TMP_SUFFIX}"),
+                         *self.frames.glob(f".*{TMP_SUFFIX}")]
+            for leftover in leftovers:
+                leftover.unlink(missing_ok=True)  # a journal without a complete start line records nothing
             self.frames.mkdir(parents=True, exist_ok=True)
             self._started = False
-        self._fd = os.open(self.journal, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        if not append:
-            _fsync_dir(self.directory)
         self.events_written = 0
+
+    def _create_journal(self, line: bytes) -> None:
+        """``session.jsonl`` with its start line, or nothing: a journal never lacks its start."""
+        tmp = self.directory / f".{JOURNAL}{TMP_SUFFIX}"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            _write_all(fd, line)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        try:
+            os.link(tmp, self.journal)  # unlike a rename, never replaces a journal another recorder made
+        except FileExistsError:
+            raise RecorderError(f"{self.journal}: another recorder created the session meanwhile") from None
+        finally:
+            tmp.unlink()
+        _fsync_dir(self.directory)
+        self._fd = os.open(self.journal, os.O_WRONLY | os.O_APPEND)
 
     def _cut_torn_tail(self) -> None:
         data = self.journal.read_bytes()
@@ -192,8 +238,11 @@ class SessionRecorder:
             raise RecorderError(f"{self.journal}: expected a start document first, got {doc.name!r}")
         if isinstance(doc, Event):
             self._write_frame(doc)
-        _write_all(self._fd, to_line(doc))
-        os.fsync(self._fd)
+        if self._fd is None:
+            self._create_journal(to_line(doc))
+        else:
+            _write_all(self._fd, to_line(doc))
+            os.fsync(self._fd)
         if isinstance(doc, Event):
             self.events_written += 1
         if isinstance(doc, Stop):
@@ -225,7 +274,8 @@ class SessionRecorder:
         """Close the journal (idempotent); later documents are refused."""
         if not self._closed:
             self._closed = True
-            os.close(self._fd)
+            if self._fd is not None:
+                os.close(self._fd)
 
 
 class SessionReader:
@@ -261,6 +311,8 @@ class SessionReader:
         try:
             data = self.journal.read_bytes()
         except FileNotFoundError:
+            if unstarted(self.directory):
+                raise SessionError(NOTHING_RECORDED.format(directory=self.directory)) from None
             raise SessionError(f"{self.directory}: not a session (no {JOURNAL})") from None
         lines = data.split(b"\n")
         tail = lines.pop()  # b"" when the file ends with a newline
@@ -316,6 +368,8 @@ class SessionReader:
                                              f"got {doc.events}")
                 stop = doc
         if start is None or plan is None:
+            if unstarted(self.directory):
+                raise SessionFormatError(NOTHING_RECORDED.format(directory=self.directory))
             raise SessionFormatError(f"{self.journal}: no complete start document")
         self.start = start
         self.plan = plan

@@ -18,7 +18,7 @@ from lasersurf.acquisition.documents import Document, Event, Start, Stop
 from lasersurf.acquisition.board import open_board
 from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
 from lasersurf.acquisition.resume import resume_scan
-from lasersurf.acquisition.runner import ScanResult, ScanRunner
+from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, TerminatedError
 from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
 from lasersurf.fitting_outputs import fit_grid, write_report
@@ -161,22 +161,57 @@ def replay_session(
 
 
 class ScanFailedError(Exception):
-    """The scan ended before its last step; the session is kept for ``--resume``."""
+    """The scan ended before its last step (a board, camera or disk fault, a SIGTERM); its stop
+    document is recorded and the session is kept for ``--resume`` (exit status 1).
+
+    Attributes
+    ----------
+    session : Path
+        The session directory to resume.
+    """
+
+    def __init__(self, message: str, *, session: Path) -> None:
+        super().__init__(message)
+        self.session = session
+
+
+class ScanInterruptedError(KeyboardInterrupt):
+    """Ctrl-C stopped the scan; its stop document is recorded and the session kept for ``--resume``."""
+
+    def __init__(self, message: str, *, session: Path) -> None:
+        super().__init__(message)
+        self.session = session
 
 
 def _run(execute, config: ScannerConfig, session: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
-    result = execute()
+    try:
+        result = execute()
+    except ScanError as exc:
+        raise ScanFailedError(f"scan failed: {exc.result.stop.reason}; the recording is kept in {session}",
+                              session=session) from exc
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, TerminatedError):
+            raise ScanFailedError(f"scan stopped: {exc}; the recording is kept in {session}", session=session) from None
+        raise ScanInterruptedError(f"the recording is kept in {session}", session=session) from None
     part = scan_part(result, config, time.perf_counter() - t0)
     part["session"] = str(session)
-    if result.stop.exit_status != "success":
-        raise ScanFailedError(
-            f"scan {result.stop.exit_status}: {result.stop.reason}; the recording is kept, continue it with "
-            f"--resume {session}"
-        )
     for line in result.processing_errors:
         log.warning("live processing failed (%s); reprocessing the recording instead", line)
     return part
+
+
+def simulated_board_url(port: str | None) -> str | None:
+    """The ``sim://`` URL of the simulated board (fault injection: ``sim://horus?reset=40``), on the
+    virtual clock unless the URL names one; None for the default mock board."""
+    if port is None:
+        return None
+    if not port.startswith("sim://"):
+        raise ConfigError(f"--port {port!r}: a simulated scan (--simulate) runs on the mock board; expected a "
+                          "sim:// URL such as 'sim://horus?reset=40' (fault injection) or no --port")
+    if "clock=" in port:
+        return port
+    return port + ("&" if "?" in port else "?") + "clock=virtual"
 
 
 def simulated_scan(
@@ -191,7 +226,7 @@ def simulated_scan(
     rig = ciclop() if sim.preset == "ciclop" else ciclop_small()
     scanner = simulated_scanner(
         rig=rig, shape=sim.object, object_size=sim.object_size_mm, seed=sim.seed, noise=sim.noise == "default",
-        connect=resume is None,
+        connect=resume is None, url=simulated_board_url(config.board.port),
     )
     truth_dir = outdir / "ground_truth"
     truth_dir.mkdir(parents=True, exist_ok=True)

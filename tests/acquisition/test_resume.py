@@ -12,11 +12,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lasersurf.acquisition.documents import Document, Event, Start, Stop
+from lasersurf.acquisition.documents import Document, Event, SessionError, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
-from lasersurf.acquisition.resume import ResumeConfirmationError, ResumeError, resume_scan
-from lasersurf.acquisition.runner import ScanRunner
-from lasersurf.acquisition.session import SessionReader, SessionRecorder
+from lasersurf.acquisition.resume import (
+    BoardProbe,
+    ResumeConfirmationError,
+    ResumeError,
+    position_doubt,
+    reestablish_origin,
+    resume_scan,
+)
+from lasersurf.acquisition.runner import ScanError, ScanRunner
+from lasersurf.acquisition.session import JOURNAL, SessionReader, SessionRecorder
+from lasersurf.simulators.firmware import Faults
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.rig_session import simulated_scanner
 from lasersurf.simulators.scene import Scene, make_object
@@ -51,6 +59,13 @@ CHILD = textwrap.dedent("""
             if count[0] == n:
                 die()
         os.replace = patched_replace
+    elif mode == "start_line":  # half of the start line written: the journal must not exist yet
+        def patched_write_all(fd, data):
+            if data.startswith(b'{"name":"start"'):
+                real_write_all(fd, data[: len(data) // 2])
+                die()
+            real_write_all(fd, data)
+        session_module._write_all = patched_write_all
     elif mode in ("torn_line", "torn_frame"):  # half of the n-th event line / frame file written
         def patched_write_all(fd, data):
             is_line = data.startswith(b'{"name":"event"')
@@ -141,8 +156,11 @@ def test_sigkill_loses_no_completed_step_and_resumes_to_the_uninterrupted_sessio
     assert first == len(reader.events) // 3
 
     scanner = simulated_scanner(renderer=renderer, connect=False)  # the board died with the process
-    if first >= 2:  # a fresh board at 0 deg is not where the scan left the table: confirmation needed
-        with pytest.raises(ResumeConfirmationError, match="turn the table back to where the scan started"):
+    if first >= 1:  # a fresh board at 0 deg: not where the scan left the table, or (step 1) not told apart from it
+        match = "turn the table back to where the scan started"
+        if first == 1:
+            match = r"position is in doubt \(it stands at 0 deg, where a restarted board stands too.*59\.9625 deg\)"
+        with pytest.raises(ResumeConfirmationError, match=match):
             resume_scan(directory, board=scanner.board, camera=scanner.camera, clock=scanner.clock)
     seen: list[Document] = []
     result = resume_scan(directory, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
@@ -152,7 +170,7 @@ def test_sigkill_loses_no_completed_step_and_resumes_to_the_uninterrupted_sessio
     final.verify()
     assert final.complete and _keys(final) == _keys(reference)
     assert len(final.resumes) == 1 and final.resumes[0].from_step == first
-    assert final.resumes[0].board["position"] == ("kept" if first < 2 else "reset")
+    assert final.resumes[0].board["position"] == ("kept" if first == 0 else "reset")
     assert not any(p.name.endswith(".tmp") for p in (directory / "frames").iterdir())
     # the processing consumers saw the whole session, as a replay would show it
     assert isinstance(seen[0], Start) and isinstance(seen[-1], Stop)
@@ -214,3 +232,74 @@ def test_board_that_stands_elsewhere_needs_confirmation(renderer: Renderer, tmp_
     # 60 and 120 deg are not whole motor steps (3200 / 6): the table stops at the nearest ones
     with pytest.raises(ResumeConfirmationError, match=r"stands at 32\.962 deg, expected one of 59\.9625, 120\.0375"):
         resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock)
+
+
+@pytest.mark.parametrize("leftover", ["killed while writing the start line", "empty journal of an older recorder"])
+def test_a_scan_stopped_before_its_start_line_leaves_a_folder_a_new_scan_takes_over(
+        renderer: Renderer, reference: SessionReader, tmp_path: Path, leftover: str) -> None:
+    # issue 13: a kill right after session.jsonl was created (0 bytes, before the start line) was a
+    # dead end: --resume said "no complete start document" and a new scan into it was refused
+    directory = tmp_path / "session"
+    if leftover.startswith("killed"):
+        assert "finished" not in _run_child(directory, "start_line", 0, tmp_path)
+        assert not (directory / JOURNAL).exists()  # the journal appears with its start line or not at all
+    else:
+        (directory / "frames").mkdir(parents=True)
+        (directory / JOURNAL).write_bytes(b"")
+    for attempt in (lambda: SessionReader(directory),
+                    lambda: resume_scan(directory, board=simulated_scanner(renderer=renderer, connect=False).board,
+                                        camera=None, clock=None)):
+        with pytest.raises(SessionError, match="no scan was recorded here .*start the scan again"):
+            attempt()
+    scanner = simulated_scanner(renderer=renderer)
+    ScanRunner(PLAN, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
+               recorder=SessionRecorder(directory)).run()
+    final = SessionReader(directory)
+    assert final.complete and _keys(final) == _keys(reference)
+    assert sorted(p.name for p in directory.iterdir()) == ["frames", JOURNAL]
+
+
+def test_a_board_that_rebooted_during_step_1_is_not_trusted(
+        renderer: Renderer, reference: SessionReader, tmp_path: Path) -> None:
+    # issue 13: a reset during step 1's commands (line 17 is step 1's M71T2) leaves the board at 0,
+    # which matches step 0's angle: resume recorded "position: kept" and asked nothing, though on a
+    # real rig the table stands at 60 deg and every later step would be off
+    directory = tmp_path / "session"
+    scanner = simulated_scanner(renderer=renderer, faults=Faults(reset=17))
+    with pytest.raises(ScanError, match="BoardResetError"):
+        ScanRunner(PLAN, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
+                   recorder=SessionRecorder(directory)).run()
+    reader = SessionReader(directory)
+    assert reader.stop.exit_status == "fail" and reader.first_incomplete_step() == 1
+    state = scanner.firmware.table_state()
+    assert state.angle_deg == 0.0 and not state.lasers_on
+    with pytest.raises(ResumeConfirmationError, match=r"position is in doubt \(the board rebooted\)"):
+        resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock)
+    result = resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock,
+                         confirm_reset=True)
+    assert result.stop.exit_status == "success"
+    final = SessionReader(directory)
+    assert _keys(final) == _keys(reference)
+    assert final.resumes[0].board["position"] == "reset" and final.resumes[0].board["why"] == "the board rebooted"
+
+
+@pytest.mark.parametrize(("reason", "doubt"), [
+    ("BoardResetError: sim://horus: board reset itself", "the board rebooted"),
+    ("BoardAlarmError: sim://horus: 'ALARM: Abort during cycle'", "alarm"),
+    ("BoardDisconnectedError: sim://horus: link lost", "link was lost"),
+    ("MotorStuckError: sim://horus: move to 60 deg did not finish", "stalled"),
+    ("BoardTimeoutError: sim://horus: no reply to 'M71T1'", None),
+    ("UnexpectedReplyError: sim://horus: unreadable bytes", None),
+    ("NoFrameError: camera: no frame", None),
+    ("interrupted (Ctrl-C)", None),
+])
+def test_the_stop_reason_says_when_the_position_is_in_doubt(renderer: Renderer, reason: str, doubt: str | None) -> None:
+    stop = Stop(time=0.0, exit_status="fail", reason=reason, events=7)
+    found = position_doubt(stop)
+    assert (found is None) if doubt is None else (doubt in found)
+    if found is not None:  # even at a position the scan could have left the table at
+        board = simulated_scanner(renderer=renderer, connect=False).board
+        with pytest.raises(ResumeConfirmationError, match="position is in doubt"):
+            reestablish_origin(board, BoardProbe("Idle", 180.0, False), [120.0375, 180.0], confirm_reset=False,
+                               doubt=found)
+    assert position_doubt(None) is None

@@ -102,7 +102,7 @@ def test_resuming_a_finished_scan_is_a_one_line_error(scan: Path, tmp_path: Path
     code = main(["scan", "--simulate", "--config", str(CONFIG), "--resume", str(scan / "session"), "-o", str(tmp_path)])
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "nothing to resume" in err[0]
+    assert len(err) == 1 and "nothing to resume" in err[0] and f"lasersurf replay {scan / 'session'}" in err[0]
 
 
 def test_replay_of_a_missing_session_is_a_one_line_error(tmp_path: Path, capsys) -> None:
