@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -158,6 +159,37 @@ def replay_session(
         "seconds": {"replay": time.perf_counter() - t0},
     }
     return finish(recon, outdir, config, scan=scan)
+
+
+def replay_into(
+    session: str | Path, outdir: Path, *, config: ScannerConfig | None = None,
+    overrides: Callable[[ScannerConfig], ScannerConfig] | None = None, rig: RigModel | None = None,
+) -> dict[str, Any]:
+    """What ``lasersurf replay`` does: reprocess the recording ``session`` into ``outdir`` (created).
+
+    Parameters
+    ----------
+    session : path
+        The session directory (``OUTDIR/session`` of a scan).
+    outdir : Path
+        Where cloud, grids, surface, mesh, preview and ``report.json`` (last) are written.
+    config : ScannerConfig, optional
+        The processing options; default the ones recorded in the session.
+    overrides : callable, optional
+        Applied to that configuration (the command line's options, ``commands.options.Overrides``).
+    rig : RigModel, optional
+        A new calibration; default the rig model recorded in the session.
+
+    Returns
+    -------
+    dict
+        The report (as written to ``report.json``).
+    """
+    reader = SessionReader(session)
+    base = recorded_config(reader) if config is None else config
+    config = base if overrides is None else overrides(base)
+    outdir.mkdir(parents=True, exist_ok=True)
+    return replay_session(reader, outdir, config, rig=rig)
 
 
 class ScanFailedError(Exception):

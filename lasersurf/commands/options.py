@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,13 +20,27 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> ScannerConfig:
-    return apply_overrides(load_config(args.config), args)
+    return Overrides.from_args(args)(load_config(args.config))
 
 
-def apply_overrides(config: ScannerConfig, args: argparse.Namespace) -> ScannerConfig:
-    """The command-line options that replace values of the configuration."""
-    config = config.override("plan", steps_per_revolution=args.steps)
-    return config.override("fit", threshold=args.threshold)
+@dataclass(frozen=True)
+class Overrides:
+    """The command-line options of :func:`add_config_options` that replace values of a configuration.
+
+    Calling it on a configuration returns the copy with the given (not None) values; it travels to
+    batch workers, which apply it to the options recorded in each session.
+    """
+
+    steps: int | None = None
+    threshold: float | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Overrides:
+        return cls(steps=args.steps, threshold=args.threshold)
+
+    def __call__(self, config: ScannerConfig) -> ScannerConfig:
+        config = config.override("plan", steps_per_revolution=self.steps)
+        return config.override("fit", threshold=self.threshold)
 
 
 def rig_from(path: Path | None, *, required: bool) -> RigModel | None:

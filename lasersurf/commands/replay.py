@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lasersurf.acquisition.session import SessionReader
-from lasersurf.commands.options import add_config_options, apply_overrides, log_summary, rig_from
+from lasersurf.commands.options import Overrides, add_config_options, log_summary, rig_from
 from lasersurf.config import load_config
-from lasersurf.scanning import recorded_config, replay_session
+from lasersurf.scanning import replay_into
 
 EPILOG = """examples:
   lasersurf replay out/scan/session -o out/replay        # the options the scan was processed with
@@ -31,10 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    reader = SessionReader(args.session)
-    base = load_config(args.config) if args.config is not None else recorded_config(reader)
-    config = apply_overrides(base, args)
-    args.output.mkdir(parents=True, exist_ok=True)
-    report = replay_session(reader, args.output, config, rig=rig_from(args.calibration, required=False))
+    config = load_config(args.config) if args.config is not None else None
+    report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args),
+                         rig=rig_from(args.calibration, required=False))
     log_summary(report, args.output)
     return 0

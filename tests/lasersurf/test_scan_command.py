@@ -12,6 +12,9 @@ import pytest
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.surface_io import read_surface_json
 from lasersurf.cli import main
+from lasersurf.commands.options import Overrides
+from lasersurf.config import ScannerConfig
+from lasersurf.scanning import replay_into
 from lasersurf.triangulation.rig import RigModel
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-small.toml"
@@ -90,6 +93,28 @@ def test_replay_options_override_the_recorded_ones(scan: Path, tmp_path: Path) -
     report = json.loads((out / "report.json").read_text())
     assert report["fit"]["params"]["threshold"] == 1.0
     assert report["fit"]["final"]["patches"] < json.loads((scan / "report.json").read_text())["fit"]["final"]["patches"]
+
+
+def test_replay_into_writes_what_the_replay_command_writes(scan: Path, tmp_path: Path) -> None:
+    """The callable behind ``lasersurf replay`` (batch workers call it): same files, same bytes."""
+    by_cli, by_call = tmp_path / "cli", tmp_path / "call" / "nested"
+    assert main(["-q", "replay", str(scan / "session"), "--threshold", "1.0", "-o", str(by_cli)]) == 0
+    report = replay_into(scan / "session", by_call, overrides=Overrides(threshold=1.0))  # creates the folder
+    assert report["fit"]["params"]["threshold"] == 1.0
+    assert report == json.loads((by_call / "report.json").read_text())
+    names = sorted(p.name for p in by_cli.iterdir())
+    assert names == sorted(p.name for p in by_call.iterdir())
+    for name in names:
+        if name != "report.json":  # which holds the seconds each stage took
+            assert (by_cli / name).read_bytes() == (by_call / name).read_bytes(), name
+
+
+def test_overrides_replace_only_what_was_given() -> None:
+    base = ScannerConfig()
+    assert Overrides()(base) == base
+    changed = Overrides(steps=12, threshold=0.3)(base)
+    assert changed.plan.steps_per_revolution == 12 and changed.fit.threshold == 0.3
+    assert changed.detection == base.detection and changed.fit.initial == base.fit.initial
 
 
 def test_info_describes_a_complete_session(scan: Path, capsys: pytest.CaptureFixture[str]) -> None:
