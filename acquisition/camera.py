@@ -19,6 +19,7 @@ import numpy as np
 
 from lasersurf.acquisition.clock import Clock, SystemClock
 from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.loader import limits, load
 
 DEFAULT_STALE_FRAMES = 4
 """Frames discarded by ``flush()``: V4L2 drivers queue 4 buffers by default."""
@@ -40,6 +41,10 @@ class CameraStateError(CameraError):
     """The camera was used in the wrong state (read before open, after close)."""
 
 
+class CameraSettingsError(CameraError, ValueError):
+    """Camera settings (from a file or a document) that are not settings a camera takes."""
+
+
 @dataclass(frozen=True)
 class CameraSettings:
     """Requested (or, as returned by ``configure``, applied) camera settings; None: leave as is.
@@ -54,20 +59,18 @@ class CameraSettings:
         Sensor gain in the device's units.
     """
 
-    width: int | None = None
-    height: int | None = None
-    exposure: float | None = None
-    gain: float | None = None
+    width: int | None = field(default=None, metadata=limits(1))
+    height: int | None = field(default=None, metadata=limits(1))
+    exposure: float | None = field(default=None, metadata=limits(0, lo_open=True))
+    gain: float | None = field(default=None, metadata=limits(0))
 
     def to_dict(self) -> dict[str, Any]:
         return {"width": self.width, "height": self.height, "exposure": self.exposure, "gain": self.gain}
 
     @classmethod
-    def from_dict(cls, doc: Mapping[str, Any]) -> CameraSettings:
-        unknown = set(doc) - {"width", "height", "exposure", "gain"}
-        if unknown:
-            raise ValueError(f"camera settings: unknown keys {sorted(unknown)} (expected width, height, exposure, gain)")
-        return cls(**doc)
+    def from_dict(cls, doc: Mapping[str, Any], *, source: str | None = None) -> CameraSettings:
+        """Build from a mapping (``None`` values: leave as is); unknown keys, types and ranges are errors."""
+        return load(cls, doc, source=source, section="camera settings", error=CameraSettingsError)
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,12 +14,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
 
 from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.loader import check_fields, limits, load
 
 FORMAT_VERSION = 1
 """Version of the session format; a reader refuses sessions written with a newer one."""
@@ -187,14 +188,13 @@ class Stop:
 
     name: ClassVar[str] = "stop"
     time: float
-    exit_status: str
+    exit_status: str = field(metadata=limits(choices=EXIT_STATUSES))
     reason: str
     events: int
     shutdown: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if self.exit_status not in EXIT_STATUSES:
-            raise SessionFormatError(f"stop exit_status: expected one of {EXIT_STATUSES}, got {self.exit_status!r}")
+        check_fields(self, error=SessionFormatError)
 
 
 _IN_MEMORY = ("image", "png")
@@ -216,24 +216,8 @@ def to_line(doc: Document) -> bytes:
     return text.encode("utf-8") + b"\n"
 
 
-_TYPES: dict[str, tuple[type, ...]] = {"int": (int,), "float": (int, float), "str": (str,), "dict": (dict,),
-                                       "list": (list,)}
-
-
-def _check_type(kind: str, key: str, value: Any, annotation: str, where: str) -> None:
-    optional = annotation.endswith("| None")
-    base = annotation.removesuffix(" | None").split("[")[0]
-    if value is None and optional:
-        return
-    allowed = _TYPES.get(base)
-    if allowed is None:
-        return
-    if isinstance(value, bool) or not isinstance(value, allowed):
-        raise SessionFormatError(f"{where}: {kind} field {key!r}: expected {annotation}, got {value!r}")
-
-
 def from_dict(kind: str, data: Mapping[str, Any], *, where: str = "<document>") -> Document:
-    """Rebuild a document of ``kind`` from its JSON fields, checking names and types.
+    """Rebuild a document of ``kind`` from its JSON fields, checking names, types and values.
 
     Parameters
     ----------
@@ -247,22 +231,7 @@ def from_dict(kind: str, data: Mapping[str, Any], *, where: str = "<document>") 
     cls = KINDS.get(kind)
     if cls is None:
         raise SessionFormatError(f"{where}: document name: expected one of {sorted(KINDS)}, got {kind!r}")
-    if not isinstance(data, Mapping):
-        raise SessionFormatError(f"{where}: {kind} doc: expected a JSON object, got {type(data).__name__}")
-    spec = {f.name: f for f in fields(cls) if f.name not in _IN_MEMORY}
-    unknown = sorted(set(data) - set(spec))
-    if unknown:
-        raise SessionFormatError(f"{where}: {kind} field {unknown[0]!r}: unknown; expected {sorted(spec)}")
-    required = [name for name, f in spec.items() if f.default is MISSING and f.default_factory is MISSING]
-    missing = [name for name in required if name not in data]
-    if missing:
-        raise SessionFormatError(f"{where}: {kind} field {missing[0]!r}: missing")
-    for key, value in data.items():
-        _check_type(kind, key, value, str(spec[key].type), where)
-    try:
-        return cls(**data)
-    except SessionFormatError as exc:
-        raise SessionFormatError(f"{where}: {exc}") from None
+    return load(cls, data, source=where, section=kind, error=SessionFormatError, skip=_IN_MEMORY)
 
 
 def from_line(line: bytes, *, where: str = "<line>") -> Document:

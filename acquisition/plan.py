@@ -20,34 +20,24 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from lasersurf.acquisition.board import LASERS, STEPS_PER_REV
 from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.loader import check_fields, limits, load
 
 DEFAULT_STEPS = 200
-MAX_STEPS = 3200  # the board's motor steps per revolution: no finer step exists
+MAX_STEPS = STEPS_PER_REV  # the board's motor steps per revolution: no finer step exists
 MAX_SETTLE_S = 60.0
 MAX_DISCARD = 100
 MAX_EXPOSURE_S = 10.0
-LASER_INDICES = (1, 2, 3, 4)
 _ANGLE_TOLERANCE = 1e-9
 
 
 class PlanError(AcquisitionError, ValueError):
     """A scan plan value (or plan file) outside what the scanner can do; names the key."""
-
-
-def _fail(key: str, expected: str, got: Any, source: str | None = None) -> PlanError:
-    where = f"{source}: " if source else ""
-    return PlanError(f"{where}plan key {key!r}: expected {expected}, got {got!r}")
-
-
-def _finite(value: Any, key: str, expected: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _fail(key, expected, value)
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -77,65 +67,30 @@ class ScanPlan:
         Camera exposure, seconds, in (0, 10]; None leaves the camera's setting.
     """
 
-    steps_per_revolution: int | None = None
-    step_deg: float | None = None
-    start_deg: float = 0.0
-    end_deg: float = 360.0
-    lasers: tuple[int, ...] = (1, 2)
+    steps_per_revolution: int | None = field(default=None, metadata=limits(1, MAX_STEPS))
+    step_deg: float | None = field(default=None, metadata=limits(0, 360, lo_open=True))
+    start_deg: float = field(default=0.0, metadata=limits(-360, 720))
+    end_deg: float = field(default=360.0, metadata=limits(-360, 720))
+    lasers: tuple[int, ...] = field(default=(1, 2), metadata=limits(min(LASERS), max(LASERS), distinct=True))
     background: bool = True
-    settle_s: float = 0.2
-    discard_frames: int = 1
-    exposure_s: float | None = None
+    settle_s: float = field(default=0.2, metadata=limits(0, MAX_SETTLE_S))
+    discard_frames: int = field(default=1, metadata=limits(0, MAX_DISCARD))
+    exposure_s: float | None = field(default=None, metadata=limits(0, MAX_EXPOSURE_S, lo_open=True))
 
     def __post_init__(self) -> None:
+        check_fields(self, error=PlanError)
         steps, step = self.steps_per_revolution, self.step_deg
         if steps is not None and step is not None:
-            raise PlanError(f"plan keys 'steps_per_revolution' ({steps!r}) and 'step_deg' ({step!r}): "
-                            "expected only one of the two")
+            raise PlanError(f"steps_per_revolution and step_deg: expected only one of the two, got {steps!r} and {step!r}")
         if steps is None and step is None:
             object.__setattr__(self, "steps_per_revolution", DEFAULT_STEPS)
-        elif steps is not None:
-            if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
-                raise _fail("steps_per_revolution", f"an integer 1..{MAX_STEPS}", steps)
-        else:
-            value = _finite(step, "step_deg", "a number of degrees in (0, 360]")
-            if not 0 < value <= 360:
-                raise _fail("step_deg", "a number of degrees in (0, 360]", step)
-            object.__setattr__(self, "step_deg", value)
-        start = _finite(self.start_deg, "start_deg", "a number of degrees in -360..720")
-        end = _finite(self.end_deg, "end_deg", "a number of degrees in -360..720")
-        for key, value in (("start_deg", start), ("end_deg", end)):
-            if not -360 <= value <= 720:
-                raise _fail(key, "a number of degrees in -360..720", value)
+        start, end = self.start_deg, self.end_deg
         if not 0 < end - start <= 360 + _ANGLE_TOLERANCE:
-            raise _fail("end_deg", f"an angle in ({start:g}, {start + 360:g}] (start_deg + at most one turn)", end)
-        object.__setattr__(self, "start_deg", start)
-        object.__setattr__(self, "end_deg", end)
-        lasers = self.lasers
-        if isinstance(lasers, (str, bytes)) or not hasattr(lasers, "__iter__"):
-            raise _fail("lasers", "a list of distinct laser indices 1..4", lasers)
-        lasers = tuple(lasers)
-        if (len(set(lasers)) != len(lasers)
-                or any(isinstance(i, bool) or not isinstance(i, int) or i not in LASER_INDICES for i in lasers)):
-            raise _fail("lasers", "a list of distinct laser indices 1..4", list(lasers))
-        object.__setattr__(self, "lasers", lasers)
-        if not isinstance(self.background, bool):
-            raise _fail("background", "true or false", self.background)
-        if not lasers and not self.background:
-            raise _fail("lasers", "at least one laser index 1..4 when background is false (a step needs a capture)",
-                        list(lasers))
-        settle = _finite(self.settle_s, "settle_s", f"seconds in 0..{MAX_SETTLE_S:g}")
-        if not 0 <= settle <= MAX_SETTLE_S:
-            raise _fail("settle_s", f"seconds in 0..{MAX_SETTLE_S:g}", self.settle_s)
-        object.__setattr__(self, "settle_s", settle)
-        discard = self.discard_frames
-        if isinstance(discard, bool) or not isinstance(discard, int) or not 0 <= discard <= MAX_DISCARD:
-            raise _fail("discard_frames", f"an integer 0..{MAX_DISCARD}", discard)
-        if self.exposure_s is not None:
-            exposure = _finite(self.exposure_s, "exposure_s", f"seconds in (0, {MAX_EXPOSURE_S:g}]")
-            if not 0 < exposure <= MAX_EXPOSURE_S:
-                raise _fail("exposure_s", f"seconds in (0, {MAX_EXPOSURE_S:g}]", self.exposure_s)
-            object.__setattr__(self, "exposure_s", exposure)
+            raise PlanError(f"end_deg: expected a number in ({start:g}, {start + 360:g}] (start_deg + at most one "
+                            f"turn), got {end!r}")
+        if not self.lasers and not self.background:
+            raise PlanError("lasers: expected at least one laser when background is false (a step needs a capture), "
+                            "got []")
 
     # ------------------------------------------------------------------ derived
 
@@ -194,23 +149,7 @@ class ScanPlan:
         source : str, optional
             Where the mapping came from (a file name), for messages.
         """
-        if not isinstance(data, Mapping):
-            where = f"{source}: " if source else ""
-            raise PlanError(f"{where}plan: expected a table of keys, got {type(data).__name__}")
-        known = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise PlanError(f"{source + ': ' if source else ''}plan key {unknown[0]!r}: unknown; "
-                            f"expected one of {', '.join(known)}")
-        kwargs = dict(data)
-        if "lasers" in kwargs and isinstance(kwargs["lasers"], list):
-            kwargs["lasers"] = tuple(kwargs["lasers"])
-        try:
-            return cls(**kwargs)
-        except PlanError as exc:
-            if source:
-                raise PlanError(f"{source}: {exc}") from None
-            raise
+        return load(cls, data, source=source, error=PlanError)
 
     @classmethod
     def from_toml(cls, path: str | Path, *, table: str | None = None) -> ScanPlan:

@@ -73,13 +73,21 @@ class Limits:
 
     def text(self) -> str:
         """`` in [lo, hi]``, `` in (lo, hi]``, `` >= lo``... ("" without bounds)."""
+        lo, hi = _number(self.lo), _number(self.hi)
         if self.lo is not None and self.hi is not None:
-            return f" in {'(' if self.lo_open else '['}{self.lo}, {self.hi}{')' if self.hi_open else ']'}"
+            return f" in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
         if self.lo is not None:
-            return f" {'>' if self.lo_open else '>='} {self.lo}"
+            return f" {'>' if self.lo_open else '>='} {lo}"
         if self.hi is not None:
-            return f" {'<' if self.hi_open else '<='} {self.hi}"
+            return f" {'<' if self.hi_open else '<='} {hi}"
         return ""
+
+
+def _number(x: float | None) -> str:
+    """A bound as written in messages: whole numbers without a decimal point (60, not 60.0)."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return str(x)
 
 
 def limits(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False,

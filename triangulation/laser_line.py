@@ -29,12 +29,14 @@ peak's background-subtracted intensity) and the segment width.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import cv2
 import numpy as np
 
+from lasersurf.loader import check_fields, limits, load
 from lasersurf.triangulation.errors import TriangulationError
 
 CHANNELS = ("red", "cr", "max")
@@ -72,37 +74,24 @@ class DetectionConfig:
         ``(row0, row1, col0, col1)``: only rows ``row0 <= r < row1`` and columns ``col0 <= c < col1``.
     """
 
-    channel: str = "red"
-    threshold: float = 12.0
+    channel: str = field(default="red", metadata=limits(choices=CHANNELS))
+    threshold: float = field(default=12.0, metadata=limits(0))
     otsu: bool = False
-    method: str = "gaussian"
-    half_window: int = 3
-    min_width: int = 2
-    max_width: int = 40
-    ratio: float = 0.25
-    continuity_rows: int = 5
-    roi: tuple[int, int, int, int] | None = field(default=None)
+    method: str = field(default="gaussian", metadata=limits(choices=METHODS))
+    half_window: int = field(default=3, metadata=limits(1))
+    min_width: int = field(default=2, metadata=limits(1))
+    max_width: int = field(default=40, metadata=limits(1))
+    ratio: float = field(default=0.25, metadata=limits(0, 1, lo_open=True))
+    continuity_rows: int = field(default=5, metadata=limits(0))
+    roi: tuple[int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
-        if self.channel not in CHANNELS:
-            raise DetectionError(f"channel: expected one of {CHANNELS}, got {self.channel!r}")
-        if self.method not in METHODS:
-            raise DetectionError(f"method: expected one of {METHODS}, got {self.method!r}")
-        if not self.threshold >= 0:
-            raise DetectionError(f"threshold: expected a non-negative number, got {self.threshold}")
-        if self.half_window < 1:
-            raise DetectionError(f"half_window: expected >= 1, got {self.half_window}")
-        if not 1 <= self.min_width <= self.max_width:
-            raise DetectionError(f"widths: expected 1 <= min_width <= max_width, got {self.min_width}, {self.max_width}")
-        if not 0 < self.ratio <= 1:
-            raise DetectionError(f"ratio: expected 0 < ratio <= 1, got {self.ratio}")
-        if self.continuity_rows < 0:
-            raise DetectionError(f"continuity_rows: expected >= 0, got {self.continuity_rows}")
-        if self.roi is not None:
-            roi = tuple(int(x) for x in self.roi)
-            if len(roi) != 4 or roi[0] >= roi[1] or roi[2] >= roi[3]:
-                raise DetectionError(f"roi: expected (row0, row1, col0, col1) with row0 < row1, col0 < col1, got {self.roi}")
-            object.__setattr__(self, "roi", roi)
+        check_fields(self, error=DetectionError)
+        if self.min_width > self.max_width:
+            raise DetectionError(f"max_width: expected at least min_width ({self.min_width}), got {self.max_width}")
+        roi = self.roi
+        if roi is not None and (roi[0] >= roi[1] or roi[2] >= roi[3]):
+            raise DetectionError(f"roi: expected (row0, row1, col0, col1) with row0 < row1, col0 < col1, got {list(roi)}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -113,15 +102,9 @@ class DetectionConfig:
         return d
 
     @classmethod
-    def from_dict(cls, table: dict[str, Any]) -> DetectionConfig:
-        known = set(cls.__dataclass_fields__)
-        extra = set(table) - known
-        if extra:
-            raise DetectionError(f"detection: unknown keys {sorted(extra)} (expected some of {sorted(known)})")
-        values = dict(table)
-        if "roi" in values:
-            values["roi"] = tuple(values["roi"])
-        return cls(**values)
+    def from_dict(cls, table: Mapping[str, Any], *, source: str | None = None) -> DetectionConfig:
+        """Build from a mapping (a ``[detection]`` table); unknown keys, types and ranges are errors."""
+        return load(cls, table, source=source, section="[detection]", error=DetectionError)
 
 
 @dataclass(frozen=True, eq=False)

@@ -9,12 +9,14 @@ the platform and the background.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import cv2
 import numpy as np
 
+from lasersurf.loader import check_fields, limits, load
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.rig import RigModel
 
@@ -37,13 +39,14 @@ class Cylinder:
         Bottom of the volume, mm; slightly above 0 drops the platform's own surface.
     """
 
-    diameter: float = 200.0
+    diameter: float = field(default=200.0, metadata=limits(0, lo_open=True))
     height: float = 200.0
     z_min: float = 0.5
 
     def __post_init__(self) -> None:
-        if not (self.diameter > 0 and self.height > self.z_min):
-            raise CropError(f"cylinder: expected diameter > 0 and height > z_min, got {self.diameter}, {self.height}, {self.z_min}")
+        check_fields(self, error=CropError)
+        if not self.height > self.z_min:
+            raise CropError(f"height: expected more than z_min ({self.z_min:g} mm), got {self.height:g}")
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: turntable- or object-frame points (N, 3) inside the volume (NaN: False)."""
@@ -56,8 +59,9 @@ class Cylinder:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, table: dict[str, Any]) -> Cylinder:
-        return cls(**{k: float(v) for k, v in table.items()})
+    def from_dict(cls, table: Mapping[str, Any], *, source: str | None = None) -> Cylinder:
+        """Build from a mapping (a ``[crop]`` table); unknown keys, types and ranges are errors."""
+        return load(cls, table, source=source, section="[crop]", error=CropError)
 
 
 def pixel_directions(rig: RigModel, pixels: np.ndarray, *, undistort: bool = True) -> np.ndarray:

@@ -10,6 +10,7 @@ import pytest
 
 from lasersurf.acquisition.camera import (
     CameraSettings,
+    CameraSettingsError,
     CameraStateError,
     CameraUnavailableError,
     NoFrameError,
@@ -96,3 +97,13 @@ def test_real_camera(request: pytest.FixtureRequest) -> None:
         assert frame.image.ndim == 3 and frame.image.shape[2] == 3 and frame.image.dtype == np.uint8
         later = cam.read()
         assert later.timestamp >= frame.timestamp
+
+
+def test_settings_load_strictly() -> None:
+    settings = CameraSettings(width=1280, height=960, exposure=0.02)
+    assert CameraSettings.from_dict(settings.to_dict()) == settings
+    with pytest.raises(CameraSettingsError, match=r"^camera settings unknown key 'fps'; expected one of width"):
+        CameraSettings.from_dict({"fps": 30})
+    with pytest.raises(CameraSettingsError, match=r"^cam.json: camera settings exposure: expected a number > 0, got 0"):
+        CameraSettings.from_dict({"exposure": 0}, source="cam.json")
+    assert isinstance(CameraSettingsError("x"), (AcquisitionError, ValueError))

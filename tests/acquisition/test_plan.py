@@ -56,39 +56,39 @@ def test_background_only_plan_has_one_capture_per_step() -> None:
 
 
 @pytest.mark.parametrize(("values", "key", "allowed"), [
-    ({"steps_per_revolution": 0}, "steps_per_revolution", "1..3200"),
-    ({"steps_per_revolution": 3201}, "steps_per_revolution", "1..3200"),
-    ({"steps_per_revolution": 2.5}, "steps_per_revolution", "1..3200"),
+    ({"steps_per_revolution": 0}, "steps_per_revolution", "[1, 3200]"),
+    ({"steps_per_revolution": 3201}, "steps_per_revolution", "[1, 3200]"),
+    ({"steps_per_revolution": 2.5}, "steps_per_revolution", "an integer in [1, 3200]"),
     ({"step_deg": 0.0}, "step_deg", "(0, 360]"),
     ({"step_deg": float("nan")}, "step_deg", "(0, 360]"),
     ({"steps_per_revolution": 100, "step_deg": 3.6}, "step_deg", "only one"),
     ({"start_deg": 90.0, "end_deg": 90.0}, "end_deg", "(90, 450]"),
     ({"end_deg": 400.0}, "end_deg", "(0, 360]"),
-    ({"start_deg": -400.0}, "start_deg", "-360..720"),
-    ({"lasers": (5,)}, "lasers", "1..4"),
+    ({"start_deg": -400.0}, "start_deg", "[-360, 720]"),
+    ({"lasers": (5,)}, "lasers", "[1, 4]"),
     ({"lasers": (), "background": False}, "lasers", "when background is false"),
     ({"lasers": (1, 1)}, "lasers", "distinct"),
-    ({"lasers": "12"}, "lasers", "1..4"),
+    ({"lasers": "12"}, "lasers", "[1, 4]"),
     ({"background": 1}, "background", "true or false"),
-    ({"settle_s": -0.1}, "settle_s", "0..60"),
-    ({"discard_frames": 101}, "discard_frames", "0..100"),
+    ({"settle_s": -0.1}, "settle_s", "[0, 60]"),
+    ({"discard_frames": 101}, "discard_frames", "[0, 100]"),
     ({"exposure_s": 0.0}, "exposure_s", "(0, 10]"),
 ])
 def test_bad_values_name_key_and_allowed_range(values: dict, key: str, allowed: str) -> None:
     with pytest.raises(PlanError) as info:
         ScanPlan(**values)
     message = str(info.value)
-    assert repr(key) in message and allowed in message
+    assert f"{key}:" in message and allowed in message
     assert isinstance(info.value, ValueError) and isinstance(info.value, AcquisitionError)
 
 
 def test_file_errors_name_file_and_key(tmp_path: Path) -> None:
     path = tmp_path / "plan.toml"
     path.write_text("steps_per_revolution = 200\nsettle = 0.1\n")
-    with pytest.raises(PlanError, match=r"plan\.toml: plan key 'settle': unknown; expected one of .*settle_s"):
+    with pytest.raises(PlanError, match=r"plan\.toml: unknown key 'settle'; expected one of .*settle_s"):
         ScanPlan.from_toml(path)
     path.write_text("lasers = [1, 7]\n")
-    with pytest.raises(PlanError, match=r"plan\.toml: plan key 'lasers'.*1\.\.4, got \[1, 7\]"):
+    with pytest.raises(PlanError, match=r"plan\.toml: lasers: expected .*\[1, 4\], got \[1, 7\]"):
         ScanPlan.from_toml(path)
     path.write_text("steps_per_revolution = \n")
     with pytest.raises(PlanError, match="not valid TOML"):

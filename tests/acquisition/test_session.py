@@ -202,9 +202,9 @@ def test_symlink_out_of_the_directory_is_refused(tmp_path: Path) -> None:
      "format version 9 is newer"),
     (lambda lines: lines[:-1] + [lines[-1].replace(b'"events":8', b'"events":7')], "stop events: expected 8"),
     (lambda lines: lines[:1] + [lines[1].replace(b'"step":0', b'"step":9')] + lines[2:], "event step 9 laser 0"),
-    (lambda lines: lines[:1] + [lines[1].replace(b'"seq":1', b'"seq":"1"')] + lines[2:], "field 'seq': expected int"),
+    (lambda lines: lines[:1] + [lines[1].replace(b'"seq":1', b'"seq":"1"')] + lines[2:], "event seq: expected an integer, got '1'"),
     (lambda lines: lines[:1] + [lines[1].replace(b'"seq":1', b'"sequence":1')] + lines[2:],
-     "field 'sequence': unknown"),
+     "event unknown key 'sequence'"),
 ])
 def test_malformed_journals_are_refused_with_file_and_line(tmp_path: Path, edit, message: str) -> None:
     _record(tmp_path / "s", _documents())

@@ -58,10 +58,10 @@ def test_a_table_loads_into_a_frozen_dataclass_with_normal_forms() -> None:
 
 @pytest.mark.parametrize(("data", "message"), [
     ({"threshhold": 1}, "f.toml: [fit] unknown key 'threshhold'; expected one of threshold, plane, initial"),
-    ({"threshold": "a"}, "f.toml: [fit] threshold: expected a number in (0, 1000000.0], got 'a'"),
-    ({"threshold": 0}, "f.toml: [fit] threshold: expected a number in (0, 1000000.0], got 0"),
-    ({"threshold": float("nan")}, "threshold: expected a number in (0, 1000000.0], got nan"),
-    ({"threshold": True}, "threshold: expected a number in (0, 1000000.0], got True"),
+    ({"threshold": "a"}, "f.toml: [fit] threshold: expected a number in (0, 1000000], got 'a'"),
+    ({"threshold": 0}, "f.toml: [fit] threshold: expected a number in (0, 1000000], got 0"),
+    ({"threshold": float("nan")}, "threshold: expected a number in (0, 1000000], got nan"),
+    ({"threshold": True}, "threshold: expected a number in (0, 1000000], got True"),
     ({"plane": "ransac"}, "[fit] plane: expected one of tls, paper, got 'ransac'"),
     ({"initial": [3]}, "[fit] initial: expected two integers in [1, 1000], got [3]"),
     ({"initial": [3, 0]}, "[fit] initial: expected two integers in [1, 1000], got [3, 0]"),

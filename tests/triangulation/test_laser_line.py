@@ -116,3 +116,17 @@ def test_bad_inputs_are_refused() -> None:
         DetectionConfig(roi=(5, 2, 0, 3))
     cfg = DetectionConfig(otsu=True, roi=(1, 2, 3, 4))
     assert DetectionConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ({"chanel": "red"}, "f.toml: [detection] unknown key 'chanel'; expected one of channel, threshold"),
+    ({"threshold": -1}, "f.toml: [detection] threshold: expected a number >= 0, got -1"),
+    ({"ratio": 0}, "f.toml: [detection] ratio: expected a number in (0, 1], got 0"),
+    ({"min_width": 5, "max_width": 4}, "f.toml: [detection] max_width: expected at least min_width (5), got 4"),
+    ({"roi": [1, 2, 3]}, "f.toml: [detection] roi: expected four integers, got [1, 2, 3]"),
+])
+def test_detection_tables_are_loaded_strictly(table: dict, message: str) -> None:
+    with pytest.raises(DetectionError) as info:
+        DetectionConfig.from_dict(table, source="f.toml")
+    assert str(info.value).startswith(message)
+
