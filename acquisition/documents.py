@@ -1,8 +1,9 @@
 """The session documents a scan emits (start, event, resume, stop) and their JSON lines.
 
 In the spirit of bluesky's event model: a scan is a ``Start``, one ``Event`` per capture, and a
-``Stop``; a resumed scan adds a ``Resume`` where it was continued. Consumers are plain callables
-that receive these documents in that order. An in-memory ``Event`` carries its frame
+``Stop``; a resumed scan adds a ``Resume`` where it was continued. Consumers are callables that
+receive these documents in that order; :class:`DocumentRouter` is their base, dispatching each
+document by its name. An in-memory ``Event`` carries its frame
 (``image``); on disk the frame is a PNG named by the event and checked by its SHA-256.
 
 On disk each document is one line ``{"name": "<kind>", "doc": {...}}`` of ``session.jsonl``
@@ -202,6 +203,34 @@ Document = Start | Event | Resume | Stop
 Consumer = Callable[[Document], None]
 KINDS: dict[str, type[Start] | type[Event] | type[Resume] | type[Stop]] = {
     cls.name: cls for cls in (Start, Event, Resume, Stop)}
+
+
+class DocumentRouter:
+    """Base of document consumers: a call dispatches by the document's name to the method of that
+    name (:meth:`start`, :meth:`event`, :meth:`resume`, :meth:`stop`), as event-model's
+    ``DocumentRouter`` does; each does nothing unless a subclass overrides it.
+
+    A consumer is any callable taking a document; subclassing this one replaces ``isinstance``
+    chains by one method per kind of document.
+    """
+
+    def __call__(self, doc: Document) -> None:
+        method = getattr(self, doc.name, None) if doc.name in KINDS else None
+        if not callable(method):
+            raise SessionFormatError(f"document name: expected one of {sorted(KINDS)}, got {doc.name!r}")
+        method(doc)
+
+    def start(self, doc: Start) -> None:
+        """The first document of a session."""
+
+    def event(self, doc: Event) -> None:
+        """One capture."""
+
+    def resume(self, doc: Resume) -> None:
+        """An interrupted scan continues (its steps from ``doc.from_step`` are captured again)."""
+
+    def stop(self, doc: Stop) -> None:
+        """The last document."""
 
 
 def to_dict(doc: Document) -> dict[str, Any]:

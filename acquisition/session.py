@@ -39,6 +39,7 @@ from lasersurf.acquisition.documents import (
     FORMAT_VERSION,
     Consumer,
     Document,
+    DocumentRouter,
     Event,
     Resume,
     SessionError,
@@ -156,7 +157,7 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[written:]
 
 
-class SessionRecorder:
+class SessionRecorder(DocumentRouter):
     """A consumer that writes the documents it receives to a session directory, durably.
 
     Parameters
@@ -230,23 +231,34 @@ class SessionRecorder:
         """Write one document (an event's frame first); returns once it is on disk."""
         if self._closed:
             raise RecorderError(f"{self.journal}: recorder is closed (after a stop document)")
-        if isinstance(doc, Start):
-            if self._started:
-                raise RecorderError(f"{self.journal}: a session has one start document, got a second")
-            self._started = True
-        elif not self._started:
+        if not self._started and doc.name != Start.name:
             raise RecorderError(f"{self.journal}: expected a start document first, got {doc.name!r}")
-        if isinstance(doc, Event):
-            self._write_frame(doc)
+        super().__call__(doc)
+
+    def start(self, doc: Start) -> None:
+        if self._started:
+            raise RecorderError(f"{self.journal}: a session has one start document, got a second")
+        self._started = True
+        self._write_line(doc)
+
+    def event(self, doc: Event) -> None:
+        self._write_frame(doc)
+        self._write_line(doc)
+        self.events_written += 1
+
+    def resume(self, doc: Resume) -> None:
+        self._write_line(doc)
+
+    def stop(self, doc: Stop) -> None:
+        self._write_line(doc)
+        self.close()
+
+    def _write_line(self, doc: Document) -> None:
         if self._fd is None:
             self._create_journal(to_line(doc))
         else:
             _write_all(self._fd, to_line(doc))
             os.fsync(self._fd)
-        if isinstance(doc, Event):
-            self.events_written += 1
-        if isinstance(doc, Stop):
-            self.close()
 
     def _write_frame(self, event: Event) -> None:
         final = safe_path(self.directory, event.frame, where=f"{self.journal} event {event.seq}")

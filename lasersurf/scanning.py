@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from lasersurf.acquisition.documents import Document, Event, Start, Stop
-from lasersurf.acquisition.board import open_board
+from lasersurf.acquisition.board import STEPS_PER_REV, open_board
+from lasersurf.acquisition.documents import Document, DocumentRouter, Event, Start, Stop
+from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
 from lasersurf.acquisition.resume import resume_scan
 from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, TerminatedError
@@ -34,7 +35,7 @@ class ReconstructionError(TriangulationError):
     """A session that cannot be reconstructed (no rig model, nothing seen)."""
 
 
-class Reconstruction:
+class Reconstruction(DocumentRouter):
     """Consumer of session documents feeding a :class:`GridBuilder` (live and on replay).
 
     Parameters
@@ -48,23 +49,30 @@ class Reconstruction:
         self.config = config
         self.rig = rig
         self.builder: GridBuilder | None = None
+        self.plan: ScanPlan | None = None
         self.events = 0
         self.seconds = 0.0
 
     def __call__(self, doc: Document) -> None:
-        start = time.perf_counter()
-        if isinstance(doc, Start):
-            if self.rig is None:
-                if doc.rig is None:
-                    raise ReconstructionError("the session has no rig model: give a calibration (--calibration rig.toml)")
-                self.rig = RigModel.from_dict(doc.rig)
-            self.builder = GridBuilder(self.rig, self.config)
-        elif isinstance(doc, Event):
-            if self.builder is None:
-                raise ReconstructionError("an event came before the start document")
-            self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)
-            self.events += 1
-        self.seconds += time.perf_counter() - start
+        began = time.perf_counter()
+        super().__call__(doc)
+        self.seconds += time.perf_counter() - began
+
+    def start(self, doc: Start) -> None:
+        if self.rig is None:
+            if doc.rig is None:
+                raise ReconstructionError("the session has no rig model: give a calibration (--calibration rig.toml)")
+            self.rig = RigModel.from_dict(doc.rig)
+        # the board reports whole motor steps: a full turn is even to within one of them
+        steps_per_rev = int(doc.board.get("steps_per_rev", STEPS_PER_REV))
+        self.builder = GridBuilder(self.rig, self.config, steps_per_rev=steps_per_rev)
+        self.plan = ScanPlan.from_dict(doc.plan)
+
+    def event(self, doc: Event) -> None:
+        if self.builder is None:
+            raise ReconstructionError("an event came before the start document")
+        self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)
+        self.events += 1
 
 
 def reconstruction_config(config: ScannerConfig) -> ReconstructionConfig:
@@ -88,8 +96,12 @@ def finish(
     if len(cloud) == 0:
         raise ReconstructionError("no laser line was found in any frame (check the exposure and detection threshold)")
     grid = builder.merged_grid(heights=heights)
+    plan = recon.plan
+    assert plan is not None  # set by the start document, which came before the captures
     scan = {
         **scan,
+        "steps": plan.step_count,  # the recorded plan's, live and on replay alike
+        "lasers": list(plan.lasers),
         "points_per_laser": {str(k): int((laser_of == k).sum()) for k in builder.lasers},
         "grid": {"rows": grid.shape[0], "cols": grid.shape[1], "periodic": grid.periodic},
     }
@@ -121,14 +133,12 @@ def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points
     return {"units": "mm", "cloud": stats(cloud), "surface": stats(surface_points)}
 
 
-def scan_part(result: ScanResult, config: ScannerConfig, capture_seconds: float) -> dict[str, Any]:
+def scan_part(result: ScanResult, capture_seconds: float) -> dict[str, Any]:
     stop: Stop = result.stop
     return {
         "exit_status": stop.exit_status,
         "reason": stop.reason,
         "events": stop.events,
-        "steps": config.plan.step_count,
-        "lasers": list(config.plan.lasers),
         "processing_errors": list(result.processing_errors),
         "seconds": {"capture": capture_seconds},
     }
@@ -149,13 +159,10 @@ def replay_session(
     recon = Reconstruction(reconstruction_config(config), rig)
     t0 = time.perf_counter()
     stop = replay(reader, [recon])
-    plan = reader.start.plan
     scan = {
         "session": str(session),
         "exit_status": stop.exit_status if stop is not None else "interrupted",
         "events": recon.events,
-        "steps": plan.get("steps_per_revolution"),
-        "lasers": plan.get("lasers"),
         "seconds": {"replay": time.perf_counter() - t0},
     }
     return finish(recon, outdir, config, scan=scan)
@@ -215,7 +222,7 @@ class ScanInterruptedError(KeyboardInterrupt):
         self.session = session
 
 
-def _run(execute, config: ScannerConfig, session: Path) -> dict[str, Any]:
+def _run(execute: Callable[[], ScanResult], session: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         result = execute()
@@ -226,7 +233,7 @@ def _run(execute, config: ScannerConfig, session: Path) -> dict[str, Any]:
         if isinstance(exc, TerminatedError):
             raise ScanFailedError(f"scan stopped: {exc}; the recording is kept in {session}", session=session) from None
         raise ScanInterruptedError(f"the recording is kept in {session}", session=session) from None
-    part = scan_part(result, config, time.perf_counter() - t0)
+    part = scan_part(result, time.perf_counter() - t0)
     part["session"] = str(session)
     for line in result.processing_errors:
         log.warning("live processing failed (%s); reprocessing the recording instead", line)
@@ -308,12 +315,12 @@ def _scan(
     if resume is not None:
         session = Path(resume)
         part = _run(lambda: resume_scan(session, board=board, camera=camera, clock=clock, consumers=[recon],
-                                        confirm_reset=confirm_reset, progress=progress), config, session)
+                                        confirm_reset=confirm_reset, progress=progress), session)
     else:
         session = outdir / "session"
         runner = ScanRunner(config.plan, board=board, camera=camera, clock=clock, recorder=SessionRecorder(session),
                             consumers=[recon], rig=rig_dict, processing=config.processing_dict(), progress=progress)
-        part = _run(runner.run, config, session)
+        part = _run(runner.run, session)
     if part["processing_errors"]:
         recon = Reconstruction(reconstruction_config(config), rig)
         replay(SessionReader(session), [recon])

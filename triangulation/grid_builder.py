@@ -92,21 +92,20 @@ def _write_ply(path: Path, points: np.ndarray, colours: np.ndarray) -> None:
         fh.write(body.tobytes())
 
 
-MOTOR_STEP_DEG = 360.0 / 3200  # horus-fw: 3200 motor steps per turn; reported angles are whole steps
-
-
-def is_full_turn(angles: np.ndarray) -> bool:
+def is_full_turn(angles: np.ndarray, *, steps_per_rev: int | None = None) -> bool:
     """Whether ``angles`` (C,) (degrees, scan order) are evenly spaced over exactly one turn.
 
-    Even to within one motor step: the board reports whole motor steps, so a plan step that is not
-    a whole number of motor steps (10 deg = 88.9 steps) comes back as 88 or 89 steps.
+    Even to within one motor step when the angles are whole motor steps of a board with
+    ``steps_per_rev`` steps per turn (a plan step that is not a whole number of motor steps,
+    10 deg = 88.9 steps of 3200, comes back as 88 or 89 steps); to within 1e-3 of the mean step
+    when ``steps_per_rev`` is None (exact angles).
     """
     a = np.asarray(angles, dtype=np.float64)
     if len(a) < 4:
         return False
     step = np.diff(a)
     mean = FULL_TURN / len(a)
-    tol = 1e-3 * mean + MOTOR_STEP_DEG
+    tol = 1e-3 * mean + (FULL_TURN / steps_per_rev if steps_per_rev else 0.0)
     return bool(np.all(np.abs(np.abs(step) - mean) <= tol) and np.all(np.sign(step) == np.sign(step[0])))
 
 
@@ -171,11 +170,18 @@ class GridBuilder:
     ----------
     rig : RigModel
     config : ReconstructionConfig, optional
+    steps_per_rev : int, optional
+        Motor steps per turn of the board whose reported (whole-step) angles are given to
+        :meth:`add` (the start document's ``board["steps_per_rev"]``); None when the angles are exact.
     """
 
-    def __init__(self, rig: RigModel, config: ReconstructionConfig | None = None) -> None:
+    def __init__(self, rig: RigModel, config: ReconstructionConfig | None = None, *,
+                 steps_per_rev: int | None = None) -> None:
+        if steps_per_rev is not None and not (isinstance(steps_per_rev, int) and steps_per_rev > 0):
+            raise GridBuildError(f"steps_per_rev: expected a positive integer, got {steps_per_rev!r}")
         self.rig = rig
         self.config = config or ReconstructionConfig()
+        self.steps_per_rev = steps_per_rev
         self._shape = (rig.camera.height, rig.camera.width)
         self._masks: dict[int, np.ndarray | None] = {}
         self._backgrounds: dict[int, np.ndarray] = {}
@@ -275,7 +281,7 @@ class GridBuilder:
             Resample to uniform heights: this many between the lowest and highest point, or these z.
         """
         angles, pts, _ = self._stack(laser)
-        periodic = is_full_turn(angles)
+        periodic = is_full_turn(angles, steps_per_rev=self.steps_per_rev)
         if heights is None:
             return Grid(pts[self._trim(pts)], periodic=periodic, angles=angles)
         z = self._heights(heights, [pts])
@@ -302,7 +308,7 @@ class GridBuilder:
         entries = []
         ref_angles = self._stack(ref)[0]
         a0 = float(ref_angles[0])
-        full = is_full_turn(ref_angles)
+        full = is_full_turn(ref_angles, steps_per_rev=self.steps_per_rev)
         step_size = [np.min(np.abs(np.diff(self._stack(k)[0]))) if len(self._profiles[k]) > 1 else FULL_TURN for k in lasers]
         tol = 0.25 * float(min(step_size))
         for k in lasers:
@@ -348,7 +354,7 @@ class GridBuilder:
             total = np.where(ok[..., None], block, 0.0).sum(axis=1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 out[:, c] = np.where(n[:, None] > 0, total / n[:, None], np.nan)
-        periodic = is_full_turn(self._stack(self.lasers[0])[0])
+        periodic = is_full_turn(self._stack(self.lasers[0])[0], steps_per_rev=self.steps_per_rev)
         if z is not None:
             return Grid(out, periodic=periodic, angles=angles, heights=z)
         return Grid(out[self._trim(out)], periodic=periodic, angles=angles)

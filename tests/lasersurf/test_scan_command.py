@@ -14,7 +14,11 @@ from lasersurf.fitting.surface_io import read_surface_json
 from lasersurf.cli import main
 from lasersurf.commands.options import Overrides
 from lasersurf.config import ScannerConfig
-from lasersurf.scanning import replay_into
+from lasersurf.acquisition.documents import Start
+from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.scanning import Reconstruction, replay_into
+from lasersurf.simulators.simrig import ciclop_small
+from lasersurf.triangulation.grid_builder import ReconstructionConfig
 from lasersurf.triangulation.rig import RigModel
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-small.toml"
@@ -134,3 +138,24 @@ def test_replay_of_a_missing_session_is_a_one_line_error(tmp_path: Path, capsys)
     assert main(["replay", str(tmp_path / "nope"), "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a session" in err[0]
+
+
+def test_a_half_turn_reports_its_steps_live_and_on_replay(tmp_path: Path) -> None:
+    config = tmp_path / "half.toml"
+    config.write_text(CONFIG.read_text().replace("steps_per_revolution = 24", "steps_per_revolution = 16\nend_deg = 180.0"))
+    live, again = tmp_path / "live", tmp_path / "replay"
+    assert main(["-q", "scan", "--simulate", "--config", str(config), "-o", str(live)]) == 0
+    assert main(["-q", "replay", str(live / "session"), "-o", str(again)]) == 0
+    for out in (live, again):
+        scan = json.loads((out / "report.json").read_text())["scan"]
+        assert scan["steps"] == 8 and scan["lasers"] == [1, 2] and scan["events"] == 8 * 3, out
+        assert scan["grid"]["periodic"] is False
+
+
+def test_reconstruction_takes_the_boards_motor_steps_from_the_start_document() -> None:
+    rig = ciclop_small().rig
+    recon = Reconstruction(ReconstructionConfig(), rig)
+    recon(Start(uid="u", time=0.0, plan=ScanPlan(steps_per_revolution=30).to_dict(),
+                board={"type": "HorusBoard", "steps_per_rev": 1600}, camera={}))
+    assert recon.builder is not None and recon.builder.steps_per_rev == 1600
+    assert recon.plan == ScanPlan(steps_per_revolution=30)

@@ -140,4 +140,16 @@ def test_errors() -> None:
     with pytest.raises(CropError):
         Cylinder(diameter=-1.0)
     assert is_full_turn(np.arange(8) * 45.0) and not is_full_turn(np.arange(8) * 40.0)
+    with pytest.raises(GridBuildError, match="steps_per_rev"):
+        GridBuilder(sim.rig, steps_per_rev=0)
+
+
+def test_a_full_turn_is_even_to_within_one_motor_step_of_the_board() -> None:
+    # 30 plan steps of 12 deg on a 1600-step motor: 53.3 motor steps each, reported as 53 or 54
+    # whole steps (11.925 or 12.15 deg), up to 0.15 deg off the mean step
+    motor = 360.0 / 1600
+    angles = np.round(np.arange(30) * 12.0 / motor) * motor
+    assert is_full_turn(angles, steps_per_rev=1600)
+    assert not is_full_turn(angles, steps_per_rev=3200)  # a finer motor would have come closer
+    assert not is_full_turn(angles)  # exact angles are held to 1e-3 of the step
     assert replace(ReconstructionConfig(), undistort=False).undistort is False
