@@ -6,7 +6,7 @@ STAMP := $(VENV)/.lasersurf-installed
 .PHONY: setup demo test test-all bench clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
-	bash scripts/setup.sh $(VENV) test,bench
+	bash scripts/setup.sh $(VENV) test,bench,cad
 	touch $@
 
 setup: $(STAMP)
