@@ -4,14 +4,15 @@ Each patch becomes one ``B_SPLINE_SURFACE_WITH_KNOTS`` face (OCCT writes a ``Geo
 as the equivalent single-span B-spline, knots ``0, 1`` of multiplicity 4 in both directions, so the
 file's ``S(u, v)`` is the patch's ``Q(u, v)`` on ``[0, 1]^2``). The faces are sewn with
 ``BRepBuilderAPI_Sewing`` into shells (a compound of shells when the patches form several
-disconnected pieces) and written as one ``SHELL_BASED_SURFACE_MODEL``.
+disconnected pieces) and written as one product with one ``SHELL_BASED_SURFACE_MODEL`` per shell.
 
 T-junctions. An adaptive quadtree fit has edges where one coarse patch meets two (or more) finer
 ones. Sewing merges edges pairwise, so the coarse edge would stay free; with OCCT's *cutting* mode
 (option 3 of the sewing constructor, on here) the coarse edge is split at the projections of its
-neighbours' vertices before merging, and the pieces sew. Without it the bunny range grid
-(7104 patches) falls apart into 328 shells with 8956 free edges; with it, one shell whose free
-edges are the grid's outer boundary (see the tests).
+neighbours' vertices before merging, and the pieces sew. Without it the bunny range grid's
+fit (7104 patches) falls apart into 328 shells with 8956 free edges; with it, one shell with 51:
+the 49 patch sides on the grid's border and one seam whose curve folds back on itself at the
+silhouette (docs/step-export.md).
 
 Sewing tolerance. By default ``1e-6`` of the control points' bounding-box diagonal:
 
