@@ -4,15 +4,16 @@ A session interrupted at any point (process killed, Ctrl-C, board fault) is cont
 own directory from the first step whose captures are not all recorded; the steps before it are
 kept, the incomplete one is captured again (a ``resume`` document marks where).
 
-The table's origin is re-established before the board is zeroed again:
+The table's origin is re-established before the board is zeroed again, through the board's
+own protocol (:meth:`~lasersurf.acquisition.board.Board.probe`, ``connect``, ``zero``):
 
 - The board is asked for its status *before* the handshake. If it answers Idle at a position
   the interrupted scan could have left it at (the last recorded step's angle or the next
   step's), it **kept** its position: the driver connects, turns the table back to the recorded
-  origin (the nearest multiple of a full turn) and connects again, so the board's zero is the
-  session's origin.
-- Otherwise (it printed its hello on its own, is in alarm, or stands somewhere else) the board
-  was **reset** and its position is lost. The user must put the table back where the scan
+  origin (the nearest multiple of a full turn) and zeroes it there.
+- Otherwise (it printed its hello on its own, as an Arduino does when the port is opened, is in
+  alarm, stands somewhere else, or cannot report a position at all, as the FabScan firmware)
+  the board was **reset** and its position is lost. The user must put the table back where the scan
   started and say so (``confirm_reset=True``, the CLI's confirmation flag);
   :class:`ResumeConfirmationError` explains this.
 - The position is also in doubt, and confirmation needed, when the interrupted scan's stop
@@ -24,22 +25,17 @@ The table's origin is re-established before the board is zeroed again:
 from __future__ import annotations
 
 import logging
-import re
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
-import serial
-
 from lasersurf.acquisition.board import (
+    Board,
     BoardAlarmError,
     BoardDisconnectedError,
+    BoardProbe,
     BoardResetError,
-    BoardTimeoutError,
-    HorusBoard,
     MotorStuckError,
-    move_time,
 )
 from lasersurf.acquisition.camera import Camera
 from lasersurf.acquisition.clock import Clock
@@ -49,10 +45,6 @@ from lasersurf.acquisition.session import PNG_COMPRESSION, SessionReader, Sessio
 
 log = logging.getLogger(__name__)
 
-_STATUS = re.compile(r"^<(?P<state>[A-Za-z]+)[,|](?:MPos|WPos):(?P<x>-?\d+(?:\.\d*)?)")
-_HELLO = re.compile(r"^\S+ \S+ \['\$' for help\]$")
-PROBE_POLL = 0.05  # s between status queries while the table still moves
-
 
 class ResumeError(SessionError):
     """The session cannot be resumed (finished already, or the board cannot be found)."""
@@ -60,80 +52,6 @@ class ResumeError(SessionError):
 
 class ResumeConfirmationError(ResumeError):
     """The board lost its position: the user must put the table at the origin and confirm."""
-
-
-@dataclass(frozen=True)
-class BoardProbe:
-    """What the board said before the handshake.
-
-    Attributes
-    ----------
-    state : str
-        GRBL state (``Idle``, ``Alarm``, ...).
-    position_deg : float
-        Reported table position, degrees.
-    hello_seen : bool
-        The board printed its hello unasked (it reset itself, e.g. when the port was opened).
-    """
-
-    state: str
-    position_deg: float
-    hello_seen: bool
-
-
-def probe_board(port: serial.SerialBase, *, clock: Clock, timeout: float = 3.0,
-                motion_timeout: float = 30.0) -> BoardProbe:
-    """Ask a horus-fw board for its status without resetting it (no Ctrl-X, no ``G50``).
-
-    Waits while the table still moves (a move the interrupted scan queued runs to its end).
-
-    Parameters
-    ----------
-    port : serial.SerialBase
-        The opened port (not yet used by a driver).
-    clock : Clock
-        Time for the deadlines.
-    timeout : float
-        Seconds to wait for a reply (long enough for an Arduino that reboots when opened).
-    motion_timeout : float
-        Seconds to wait for a moving table to come to rest.
-    """
-    hello_seen = False
-    buffer = bytearray()
-    deadline = clock.now() + timeout
-    rest_deadline = clock.now() + motion_timeout
-    name = str(getattr(port, "port", None) or port)
-    try:
-        port.write(b"?")
-        while True:
-            chunk = port.read(max(1, port.in_waiting))
-            buffer += chunk
-            while b"\n" in buffer:
-                end = buffer.index(b"\n")
-                line = bytes(buffer[:end]).strip().decode("ascii", "replace")
-                del buffer[: end + 1]
-                if _HELLO.match(line):
-                    hello_seen = True
-                    port.write(b"?")  # a query sent while the board booted is lost
-                    deadline = clock.now() + timeout
-                    continue
-                match = _STATUS.match(line)
-                if match is None:
-                    continue
-                state, position = match.group("state"), float(match.group("x"))
-                if state in ("Run", "Queue", "Hold") and clock.now() < rest_deadline:
-                    clock.sleep(PROBE_POLL)
-                    port.write(b"?")
-                    deadline = clock.now() + timeout
-                    continue
-                return BoardProbe(state=state, position_deg=position, hello_seen=hello_seen)
-            if not chunk:
-                if clock.now() >= deadline:
-                    raise BoardTimeoutError(f"{name}: no status reply to '?' within {timeout:g} s "
-                                            "(is a horus-fw board on this port, at 115200 baud?)")
-                clock.sleep(0.005)
-    except serial.SerialException as exc:
-        raise BoardDisconnectedError(f"{name}: link lost while asking the board for its status: {exc}") from exc
 
 
 #: Stop reasons (the failure's class name) after which the board's position cannot be trusted.
@@ -157,16 +75,16 @@ def position_doubt(stop: Stop | None) -> str | None:
     return POSITION_LOST.get(name)
 
 
-def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequence[float], *,
+def reestablish_origin(board: Board, probe: BoardProbe, candidates: Sequence[float], *,
                        confirm_reset: bool, doubt: str | None = None) -> dict[str, object]:
     """Connect ``board`` so that its zero is the session's origin; returns what was done.
 
     Parameters
     ----------
-    board : HorusBoard
+    board : Board
         Not yet connected driver (the probe was taken on its port).
     probe : BoardProbe
-        The board's status before the handshake.
+        The board's status before the handshake (:meth:`Board.probe`).
     candidates : sequence of float
         Positions (degrees from the origin) where the interrupted scan may have left the table.
     confirm_reset : bool
@@ -175,28 +93,31 @@ def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequenc
         Why the position cannot be trusted whatever the board says (:func:`position_doubt`).
     """
     half_step = 180.0 / board.steps_per_rev
-    at_candidate = any(abs(probe.position_deg - c) <= half_step for c in candidates)
+    found = probe.position_deg
+    at_candidate = found is not None and any(abs(found - c) <= half_step for c in candidates)
     elsewhere = [c for c in candidates if abs(c) > half_step]
-    if doubt is None and probe.position_deg == 0.0 and elsewhere:
+    if doubt is None and found == 0.0 and elsewhere:
         doubt = (f"it stands at 0 deg, where a restarted board stands too, and the scan may have left the table at "
                  f"{' or '.join(f'{c:.4f}' for c in elsewhere)} deg")
     kept = doubt is None and not probe.hello_seen and probe.state == "Idle" and at_candidate
-    info: dict[str, object] = {"state": probe.state, "found_deg": probe.position_deg, "hello_seen": probe.hello_seen}
+    info: dict[str, object] = {"state": probe.state, "found_deg": found, "hello_seen": probe.hello_seen}
     if kept:
-        position = table_position(probe.position_deg, board.steps_per_rev)
+        assert found is not None
+        position = table_position(found, board.steps_per_rev)
         board.connect()  # zero here, at `position` from the origin
         back = -position + 360.0 * round(position / 360.0)
         if back != 0.0:
             board.motor_on()
             board.move_to(back)
-            board.connect()  # zero at the origin
+            board.zero()  # zero at the origin
         info.update(position="kept", homed_by_deg=back, confirmed=False)
         log.info("board kept its position (%.4f deg): table turned back to the origin", position)
         return info
     why = (doubt if doubt is not None and at_candidate else
-           "it printed its hello (it reset)" if probe.hello_seen else
+           "it printed its hello (it reset, e.g. when the port was opened)" if probe.hello_seen else
+           "the board cannot report where the table stands" if found is None else
            f"it is in state {probe.state}" if probe.state != "Idle" else
-           f"it stands at {probe.position_deg:.3f} deg, expected one of "
+           f"it stands at {found:.3f} deg, expected one of "
            f"{', '.join(f'{c:.4f}' for c in candidates)} deg")
     if not confirm_reset:
         doubted = doubt is not None and at_candidate
@@ -210,7 +131,7 @@ def reestablish_origin(board: HorusBoard, probe: BoardProbe, candidates: Sequenc
     return info
 
 
-def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock: Clock,
+def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clock,
                 consumers: Sequence[Consumer] = (), confirm_reset: bool = False, progress: bool | None = None,
                 queue_size: int = 16, record_queue: int = 8, wall_time: Callable[[], float] = time.time,
                 compression: int = PNG_COMPRESSION) -> ScanResult:
@@ -220,7 +141,7 @@ def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock
     ----------
     session : str or Path
         The session directory.
-    board : HorusBoard
+    board : Board
         A driver on the scanner's port, **not connected** (its status is probed first).
     camera : Camera
         Opened camera.
@@ -251,8 +172,7 @@ def resume_scan(session: str | Path, *, board: HorusBoard, camera: Camera, clock
                   if 0 <= s < plan.step_count}
     if first == 0:
         candidates.add(0.0)
-    probe = probe_board(board.port, clock=clock, timeout=board.hello_timeout,
-                        motion_timeout=2.0 * move_time(360.0, board.speed, board.acceleration) + 2.0)
+    probe = board.probe()
     info = reestablish_origin(board, probe, sorted(candidates), confirm_reset=confirm_reset,
                               doubt=position_doubt(reader.stop))
     previous = reader.stop.reason if reader.stop is not None else "no stop document (the process was interrupted)"

@@ -299,6 +299,7 @@ class ScanRunner:
         self.wall_time = wall_time
         self.compression = compression
         self.steps_per_rev = int(getattr(board, "steps_per_rev", STEPS_PER_REV))
+        self.lasers = tuple(getattr(board, "lasers", LASERS))
         self._lasers_on: set[int] = set()
         self._submitted = 1  # sequence number of the next capture
 
@@ -306,7 +307,7 @@ class ScanRunner:
 
     def start_document(self, settings: CameraSettings) -> Start:
         """The start document of this scan (devices described as they are now)."""
-        board = describe(self.board, ("name", "version", "speed", "acceleration", "steps_per_rev"))
+        board = describe(self.board, ("name", "dialect", "version", "speed", "acceleration", "steps_per_rev"))
         camera = describe(self.camera, ("source",))
         camera.update({k: v for k, v in settings.to_dict().items() if v is not None})
         return Start(uid=self.uid, time=self.wall_time(), plan=self.plan.to_dict(), board=board, camera=camera,
@@ -423,7 +424,7 @@ class ScanRunner:
         """Make ``laser`` (0: none) the only laser on; returns whether anything changed."""
         want = {laser} if laser else set()
         changed = False
-        for index in sorted((set(LASERS) if force else self._lasers_on) - want):
+        for index in sorted((set(self.lasers) if force else self._lasers_on) - want):
             self.board.laser_off(index)
             self._lasers_on.discard(index)
             changed = True
@@ -437,7 +438,7 @@ class ScanRunner:
         """Every laser off and the motor off; close the board if a command fails. Problems found."""
         problems: list[str] = []
         try:
-            for index in LASERS:
+            for index in self.lasers:
                 self.board.laser_off(index)
             self._lasers_on.clear()
             self.board.motor_off()

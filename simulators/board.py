@@ -1,4 +1,4 @@
-"""The mock board as an opened serial port, for in-process use with an injected clock.
+"""A mock board as an opened serial port, for in-process use with an injected clock.
 
 A URL cannot carry a clock object, so code that drives the simulated rig on a
 :class:`~lasersurf.acquisition.clock.VirtualClock` builds its port here::
@@ -9,36 +9,52 @@ A URL cannot carry a clock object, so code that drives the simulated rig on a
 
 from __future__ import annotations
 
+from typing import Any
+
 from lasersurf.acquisition.clock import Clock
-from lasersurf.simulators.firmware import DEFAULT_NAME, Faults, MockFirmware
-from lasersurf.simulators.serial_handlers.protocol_sim import Serial
+from lasersurf.simulators.mock_device import Faults
+from lasersurf.simulators.serial_handlers.protocol_sim import DIALECTS, MockBoard, Serial
 
-MOCK_URL = "sim://horus"
+MOCK_URLS = {"horus": "sim://horus", "fabscan": "sim://fabscan"}
+MOCK_URL = MOCK_URLS["horus"]
 
 
-def mock_port(*, clock: Clock, faults: Faults | None = None, name: str = DEFAULT_NAME,
-              firmware: MockFirmware | None = None, baudrate: int = 115200,
-              timeout: float | None = 0.05) -> Serial:
-    """An opened ``sim://`` serial port talking to a new (or the given) mock firmware.
+def mock_firmware(dialect: str = "horus", *, clock: Clock, faults: Faults | None = None, **options: Any) -> MockBoard:
+    """A new mock board of ``dialect`` (``horus`` or ``fabscan``); ``options`` go to its constructor."""
+    if dialect not in DIALECTS:
+        raise ValueError(f"dialect must be one of {sorted(DIALECTS)}, got {dialect!r}")
+    return DIALECTS[dialect](clock=clock, faults=faults, **options)
+
+
+def mock_port(*, clock: Clock, faults: Faults | None = None, firmware: MockBoard | None = None,
+              dialect: str = "horus", baudrate: int | None = None, timeout: float | None = 0.05,
+              **options: Any) -> Serial:
+    """An opened ``sim://`` serial port talking to a new (or the given) mock board.
+
+    Opening it raises DTR: a board with ``auto_reset`` (the default, as an Arduino) reboots
+    and prints its hello after its boot time.
 
     Parameters
     ----------
     clock : Clock
-        The firmware's clock (ignored when ``firmware`` is given).
+        The board's clock (ignored when ``firmware`` is given).
     faults : Faults, optional
-        Fault injection of the new firmware.
-    name : str
-        Firmware name in the hello (``"Horus 0.2"``).
-    firmware : MockFirmware, optional
-        Use this firmware instead of building one.
-    baudrate : int
-        Host side speed; anything but 115200 garbles the bytes, as on a real line.
+        Fault injection of the new board.
+    firmware : MockBoard, optional
+        Use this board instead of building one.
+    dialect : str
+        ``horus`` (:class:`~lasersurf.simulators.firmware.MockFirmware`) or ``fabscan``
+        (:class:`~lasersurf.simulators.fabscan_firmware.MockFabScanFirmware`).
+    baudrate : int, optional
+        Host side speed (default: the firmware's); another rate garbles the bytes, as on a real line.
     timeout : float or None
-        Read timeout in seconds of the firmware's clock.
+        Read timeout in seconds of the board's clock.
+    **options
+        Further options of the new board (``name``, ``auto_reset``, ``boot_seconds``, ``sync_lines``...).
     """
     if firmware is None:
-        firmware = MockFirmware(clock=clock, faults=faults, name=name)
-    port = Serial(None, firmware=firmware, baudrate=baudrate, timeout=timeout)
-    port.port = MOCK_URL
+        firmware = mock_firmware(dialect, clock=clock, faults=faults, **options)
+    port = Serial(None, firmware=firmware, baudrate=baudrate or firmware.baudrate, timeout=timeout)
+    port.port = MOCK_URLS.get(dialect, MOCK_URL)
     port.open()
     return port

@@ -1,9 +1,14 @@
-"""Serve a :class:`MockFirmware` on a pseudo-terminal, so any program can open it as a device.
+"""Serve a mock board on a pseudo-terminal, so any program can open it as a device.
 
-``PtyServer(firmware).start()`` creates the pty (raw, 115200 8N1), returns the slave path
-(e.g. ``/dev/pts/7``) and serves from a thread until :meth:`PtyServer.stop`;
+``PtyServer(firmware).start()`` creates the pty (raw, at the firmware's baud rate), returns the
+slave path (e.g. ``/dev/pts/7``) and serves from a thread until :meth:`PtyServer.stop`;
 :meth:`PtyServer.serve_forever` serves in the calling thread instead (the CLI uses it).
-With a virtual clock the server keeps polling, so whoever advances the clock moves the board.
+
+Like a USB serial line to an Arduino: a program opening the device resets a board with
+``auto_reset`` (it then prints its hello after its boot time), and a program that sets another
+line speed than the firmware's gets garbled bytes both ways. The server keeps no handle on the
+slave side, so it sees when the last program closes it. With a virtual clock the server keeps
+polling, so whoever advances the clock moves the board.
 """
 
 from __future__ import annotations
@@ -16,11 +21,12 @@ import threading
 import tty
 
 from lasersurf.simulators.errors import SimulatorError
-from lasersurf.simulators.firmware import MockFirmware
+from lasersurf.simulators.serial_handlers.protocol_sim import MockBoard, garble
 
 POLL = 0.002  # s of wall time between looks at the firmware's scheduled output
 BAUD_CONSTANTS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
                   57600: termios.B57600, 115200: termios.B115200, 230400: termios.B230400}
+_SPEEDS = {code: rate for rate, code in BAUD_CONSTANTS.items()}
 
 
 class PtyServerError(SimulatorError):
@@ -28,39 +34,44 @@ class PtyServerError(SimulatorError):
 
 
 class PtyServer:
-    """A pseudo-terminal whose far end is a mock horus-fw board.
+    """A pseudo-terminal whose far end is a mock board.
 
     Parameters
     ----------
-    firmware : MockFirmware
-        The board to serve (its clock drives the replies).
-    baudrate : int
-        Speed set on the pty (a pty has no real line speed; programs may check it).
+    firmware : MockBoard
+        The board to serve (its clock drives the replies; its ``baudrate`` is the line speed).
+    baudrate : int, optional
+        Speed set on the pty at creation (default: the firmware's).
     """
 
-    def __init__(self, firmware: MockFirmware, *, baudrate: int = 115200) -> None:
-        if baudrate not in BAUD_CONSTANTS:
-            raise PtyServerError(f"baud rate must be one of {sorted(BAUD_CONSTANTS)}, got {baudrate}")
+    def __init__(self, firmware: MockBoard, *, baudrate: int | None = None) -> None:
+        rate = firmware.baudrate if baudrate is None else baudrate
+        if rate not in BAUD_CONSTANTS:
+            raise PtyServerError(f"baud rate must be one of {sorted(BAUD_CONSTANTS)}, got {rate}")
         self.firmware = firmware
-        self.baudrate = baudrate
+        self.baudrate = rate
         self._master: int | None = None
-        self._slave: int | None = None
         self.path: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.opens = 0  # how many times a program opened the device
+        self.bytes_in = 0  # bytes passed from the device to the firmware so far
 
     def open(self) -> str:
         """Create the pty (raw mode, the baud rate set) and return its device path."""
         if self._master is not None:
             raise PtyServerError(f"pty already open at {self.path}")
         master, slave = os.openpty()
-        tty.setraw(slave)
-        attrs = termios.tcgetattr(slave)
-        attrs[4] = attrs[5] = BAUD_CONSTANTS[self.baudrate]
-        termios.tcsetattr(slave, termios.TCSANOW, attrs)
+        try:
+            tty.setraw(slave)
+            attrs = termios.tcgetattr(slave)
+            attrs[4] = attrs[5] = BAUD_CONSTANTS[self.baudrate]
+            termios.tcsetattr(slave, termios.TCSANOW, attrs)
+            self.path = os.ttyname(slave)
+        finally:
+            os.close(slave)  # no handle of ours on the slave: we see the client's opens and closes
         os.set_blocking(master, False)
-        self._master, self._slave = master, slave
-        self.path = os.ttyname(slave)
+        self._master = master
         return self.path
 
     def start(self) -> str:
@@ -70,31 +81,66 @@ class PtyServer:
         self._thread.start()
         return path
 
+    def _line_speed(self) -> int | None:
+        assert self._master is not None
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self._master)[4])
+        except termios.error:
+            return None
+
     def serve_forever(self) -> None:
         """Pass bytes between the pty and the firmware until :meth:`stop` or a disconnect fault."""
         if self._master is None:
             self.open()
         master = self._master
         assert master is not None
+        client = False  # a program has the slave open
         try:
             while not self._stop.is_set():
                 readable, _, _ = select.select([master], [], [], POLL)
+                data = b""
                 if readable:
                     try:
                         data = os.read(master, 4096)
-                    except OSError as exc:  # EIO: no client has the slave open right now
+                        opened = True
+                    except OSError as exc:  # EIO: no program has the slave open
                         if exc.errno != errno.EIO:
                             raise
-                        data = b""
-                    if data:
-                        self.firmware.write(data)
+                        opened = False
+                else:
+                    opened = True  # nothing to read and no hang-up: a program has it open
+                if opened and not client:
+                    self.opens += 1
+                    self.firmware.port_opened()  # DTR rises as the port opens: an Arduino resets
+                client = opened
+                wrong_speed = client and self._line_speed() not in (None, self.firmware.baudrate)
+                if data:
+                    self.firmware.write(garble(data) if wrong_speed else data)
+                    self.bytes_in += len(data)
                 if not self.firmware.connected:
                     break  # the disconnect fault: hang up the line
                 out = self.firmware.read()
-                if out:
-                    os.write(master, out)
+                if out and client:
+                    client = self._send(master, garble(out) if wrong_speed else out)
+                if not client:
+                    self._stop.wait(POLL)  # a hung-up master is always readable: do not spin
         finally:
             self._close_fds()
+
+    def _send(self, master: int, data: bytes) -> bool:
+        """Write ``data`` to the pty; False if the program closed it meanwhile (the bytes go nowhere)."""
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(master, view):]
+            except BlockingIOError:  # the program reads slower than the board talks: wait for room
+                if self._stop.wait(POLL):
+                    return False
+            except OSError as exc:
+                if exc.errno == errno.EIO:
+                    return False
+                raise
+        return True
 
     def stop(self) -> None:
         """Stop serving and remove the pty (waits for the serving thread)."""
@@ -104,13 +150,12 @@ class PtyServer:
         self._close_fds()
 
     def _close_fds(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
+        if self._master is not None:
+            try:
+                os.close(self._master)
+            except OSError:
+                pass
+        self._master = None
 
     def __enter__(self) -> PtyServer:
         if self._master is None:

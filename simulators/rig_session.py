@@ -6,8 +6,9 @@ For tests and ``lasersurf scan --simulate``::
     runner = ScanRunner(plan, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
                         rig=scanner.rig_dict(), recorder=SessionRecorder(out / "session"))
 
-The board is the real :class:`~lasersurf.acquisition.board.HorusBoard` driver on a ``sim://`` port onto a
-:class:`~lasersurf.simulators.firmware.MockFirmware`; the camera is a
+The board is the real driver (:class:`~lasersurf.acquisition.board.HorusBoard`, or
+:class:`~lasersurf.acquisition.fabscan_board.FabScanBoard` with ``dialect="fabscan"``) on a
+``sim://`` port onto the mock firmware of that dialect; the camera is a
 :class:`~lasersurf.simulators.camera.SimulatedCamera` watching that firmware's table and lasers. Its
 sensor noise is seeded per table state (angle in motor steps, lasers on), so the same capture
 gives the same frame in any run: a resumed simulated scan reproduces an uninterrupted one
@@ -22,13 +23,17 @@ from typing import Any
 import numpy as np
 import serial
 
-from lasersurf.acquisition.board import STEPS_PER_REV, HorusBoard
+from lasersurf.acquisition.board import STEPS_PER_REV, Board, HorusBoard
 from lasersurf.acquisition.camera import CameraSettings, Frame
 from lasersurf.acquisition.clock import Clock, VirtualClock
+from lasersurf.acquisition.fabscan_board import FabScanBoard
 from lasersurf.simulators.board import mock_port
 from lasersurf.simulators.camera import SimulatedCamera
 from lasersurf.simulators.errors import SimulatorError
-from lasersurf.simulators.firmware import Faults, MockFirmware
+from lasersurf.simulators.mock_device import Faults
+from lasersurf.simulators.serial_handlers.protocol_sim import MockBoard
+
+DRIVERS: dict[str, type[Any]] = {"horus": HorusBoard, "fabscan": FabScanBoard}
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.scene import Scene, make_object
 from lasersurf.simulators.simrig import SimulatedRig, ciclop_small
@@ -78,7 +83,7 @@ class StateSeededCamera:
 
     def read(self) -> Frame:
         state = self.inner.board.table_state()
-        steps = int(round(state.angle_deg * STEPS_PER_REV / 360.0))
+        steps = int(round(state.angle_deg * getattr(self.inner.board, "steps_per_rev", STEPS_PER_REV) / 360.0))
         mask = sum(1 << i for i in state.lasers_on)
         self.inner.rng = np.random.default_rng([self.seed, steps % (1 << 32), mask])
         return self.inner.read()
@@ -89,11 +94,12 @@ class SimulatedScanner:
     """The parts of a simulated scanner (see :func:`simulated_scanner`)."""
 
     clock: Clock
-    firmware: MockFirmware
+    firmware: MockBoard
     port: serial.SerialBase
-    board: HorusBoard
+    board: Board
     camera: StateSeededCamera
     renderer: Renderer
+    dialect: str = "horus"
 
     @property
     def sim(self) -> SimulatedRig:
@@ -104,14 +110,16 @@ class SimulatedScanner:
         """The true rig model as a mapping (for the start document)."""
         return self.renderer.sim.rig.to_dict()
 
-    def new_board(self, **options: Any) -> HorusBoard:
+    def new_board(self, **options: Any) -> Board:
         """Another (not connected) driver on a new port onto the same firmware.
 
         Stands for a host that reconnects to a board that kept running (e.g. after the scanning
-        process was killed): the table's position survives.
+        process was killed). Opening the port resets a board with ``auto_reset`` (an Arduino on
+        USB), so the table's position survives only on a board without it.
         """
         port = mock_port(clock=self.clock, firmware=self.firmware)
-        return HorusBoard(port, **{"poll_interval": self.board.poll_interval, **options})
+        defaults = {"poll_interval": self.board.poll_interval} if self.dialect == "horus" else {}
+        return DRIVERS[self.dialect](port, **{**defaults, **options})
 
     def close(self) -> None:
         """Close camera and board (lasers and motor off)."""
@@ -122,7 +130,8 @@ class SimulatedScanner:
 def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = None, shape: str = "sphere",
                       object_size: float = 50.0, renderer: Renderer | None = None, clock: Clock | None = None,
                       faults: Faults | None = None, url: str | None = None, seed: int = 0, noise: bool = True,
-                      connect: bool = True, poll_interval: float = 0.01, **board_options: Any) -> SimulatedScanner:
+                      connect: bool = True, poll_interval: float = 0.01, dialect: str = "horus",
+                      auto_reset: bool = True, **board_options: Any) -> SimulatedScanner:
     """Assemble a simulated scanner.
 
     Parameters
@@ -142,7 +151,8 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
     faults : Faults, optional
         Fault injection of the mock firmware (ignored with ``url``).
     url : str, optional
-        Open the board through a ``sim://horus?...`` URL instead (clock and faults from it).
+        Open the board through a ``sim://horus?...`` or ``sim://fabscan?...`` URL instead (clock,
+        faults and dialect from it).
     seed : int
         Seed of the sensor noise.
     noise : bool
@@ -150,9 +160,14 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
     connect : bool
         Run the board's handshake.
     poll_interval : float
-        Seconds between status queries while the table moves.
+        Seconds between status queries while the table moves (horus-fw).
+    dialect : str
+        ``horus`` (horus-fw 0.2) or ``fabscan`` (the FabScan firmware).
+    auto_reset : bool
+        The mock board resets when its port is opened, as an Arduino on USB does (it then
+        prints its hello after its boot time); False for a link that does not.
     **board_options
-        Further :class:`HorusBoard` options (``speed``, ``acceleration``, ``reply_timeout``...).
+        Further driver options (``speed``, ``acceleration``, ``reply_timeout``...).
     """
     if renderer is None:
         sim = rig if rig is not None else ciclop_small()
@@ -166,16 +181,21 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
     if url is not None:
         if clock is not None or faults is not None:
             raise SimulatedScannerError("url: clock and faults come from the URL's options, do not pass them too")
-        port = serial.serial_for_url(url, baudrate=115200, timeout=0.02)
+        dialect = "fabscan" if url.startswith("sim://fabscan") else "horus"
+        port = serial.serial_for_url(url, baudrate=57600 if dialect == "fabscan" else 115200, timeout=0.02)
         firmware = port.firmware
         clock = firmware.clock
     else:
+        if dialect not in DRIVERS:
+            raise SimulatedScannerError(f"dialect must be one of {sorted(DRIVERS)}, got {dialect!r}")
         clock = clock if clock is not None else VirtualClock()
-        port = mock_port(clock=clock, faults=faults)
+        port = mock_port(clock=clock, faults=faults, dialect=dialect, auto_reset=auto_reset)
         firmware = port.firmware
-    board = HorusBoard(port, clock=clock, poll_interval=poll_interval, **board_options)
+    options = {"poll_interval": poll_interval} if dialect == "horus" else {}
+    board = DRIVERS[dialect](port, clock=clock, **{**options, **board_options})
     if connect:
         board.connect()
     camera = StateSeededCamera(SimulatedCamera(renderer, firmware, rng=np.random.default_rng(seed)), seed=seed)
     camera.open()
-    return SimulatedScanner(clock=clock, firmware=firmware, port=port, board=board, camera=camera, renderer=renderer)
+    return SimulatedScanner(clock=clock, firmware=firmware, port=port, board=board, camera=camera, renderer=renderer,
+                            dialect=dialect)

@@ -155,7 +155,9 @@ def test_sigkill_loses_no_completed_step_and_resumes_to_the_uninterrupted_sessio
     first = reader.first_incomplete_step()
     assert first == len(reader.events) // 3
 
-    scanner = simulated_scanner(renderer=renderer, connect=False)  # the board died with the process
+    # the board died with the process: a fresh one at 0 deg, on a link that does not reset it when opened
+    # (an Arduino on USB resets, prints its hello, and so always needs the confirmation)
+    scanner = simulated_scanner(renderer=renderer, connect=False, auto_reset=False)
     if first >= 1:  # a fresh board at 0 deg: not where the scan left the table, or (step 1) not told apart from it
         match = "turn the table back to where the scan started"
         if first == 1:
@@ -199,7 +201,7 @@ class InterruptingCamera:
 def test_board_that_kept_its_position_is_homed_without_confirmation(
         renderer: Renderer, reference: SessionReader, tmp_path: Path) -> None:
     directory = tmp_path / "session"
-    scanner = simulated_scanner(renderer=renderer)
+    scanner = simulated_scanner(renderer=renderer, auto_reset=False)  # a link that does not reset the board
     camera = InterruptingCamera(scanner.camera, after=19)  # Ctrl-C during step 3 (at 180 deg)
     with pytest.raises(KeyboardInterrupt):
         ScanRunner(PLAN, board=scanner.board, camera=camera, clock=scanner.clock,
@@ -207,8 +209,12 @@ def test_board_that_kept_its_position_is_homed_without_confirmation(
     reader = SessionReader(directory)
     assert reader.stop.exit_status == "abort" and reader.first_incomplete_step() == 3
     assert scanner.firmware.table_state().angle_deg == 180.0
-    # a new host connection to the same (still powered) board
-    result = resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock)
+    # a new host connection to the same (still powered) board; the homing move of 180 deg at 30 deg/s
+    # takes 6.2 s, and horus-fw answers it only when done: far beyond the 2 s reply timeout
+    board = scanner.new_board(speed=30.0)
+    t0 = scanner.clock.now()
+    result = resume_scan(directory, board=board, camera=scanner.camera, clock=scanner.clock)
+    assert scanner.clock.now() - t0 >= 6.0
     assert result.stop.exit_status == "success"
     final = SessionReader(directory)
     assert _keys(final) == _keys(reference)
@@ -219,9 +225,27 @@ def test_board_that_kept_its_position_is_homed_without_confirmation(
         resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock)
 
 
+def test_an_arduino_that_resets_when_the_port_opens_needs_confirmation(
+        renderer: Renderer, reference: SessionReader, tmp_path: Path) -> None:
+    directory = tmp_path / "session"
+    scanner = simulated_scanner(renderer=renderer)  # USB Arduino: DTR resets it on every open
+    camera = InterruptingCamera(scanner.camera, after=19)
+    with pytest.raises(KeyboardInterrupt):
+        ScanRunner(PLAN, board=scanner.board, camera=camera, clock=scanner.clock,
+                   recorder=SessionRecorder(directory)).run()
+    with pytest.raises(ResumeConfirmationError, match=r"it printed its hello \(it reset, e.g. when the port"):
+        resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock)
+    assert scanner.firmware.table_state().angle_deg == 0.0  # RAM cleared by the reset: the position is gone
+    result = resume_scan(directory, board=scanner.new_board(), camera=scanner.camera, clock=scanner.clock,
+                         confirm_reset=True)
+    assert result.stop.exit_status == "success"
+    final = SessionReader(directory)
+    assert _keys(final) == _keys(reference) and final.resumes[0].board["position"] == "reset"
+
+
 def test_board_that_stands_elsewhere_needs_confirmation(renderer: Renderer, tmp_path: Path) -> None:
     directory = tmp_path / "session"
-    scanner = simulated_scanner(renderer=renderer)
+    scanner = simulated_scanner(renderer=renderer, auto_reset=False)
     camera = InterruptingCamera(scanner.camera, after=12)  # during step 2
     with pytest.raises(KeyboardInterrupt):
         ScanRunner(PLAN, board=scanner.board, camera=camera, clock=scanner.clock,

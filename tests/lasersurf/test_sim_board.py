@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 
 import serial
 
@@ -14,8 +15,8 @@ RUNNER = ("import argparse, sys; from lasersurf.commands import sim_board; "
 
 
 def test_sim_board_serves_a_pty_until_interrupted() -> None:
-    with subprocess.Popen([sys.executable, "-c", RUNNER, "sim-board", "--pty", "--firmware", "Horus 0.2"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+    with subprocess.Popen([sys.executable, "-c", RUNNER, "sim-board", "--pty", "--firmware", "Horus 0.2",
+                           "--boot", "0.3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
         serve(proc)
 
 
@@ -25,7 +26,7 @@ def serve(proc: subprocess.Popen[str]) -> None:
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/")
         with serial.Serial(path, 115200, timeout=2.0) as port:
-            port.write(b"\x18\r\n")
+            # opening the device reset the mock Arduino: its hello follows the 0.3 s boot
             assert port.read_until(b"help]\r\n") == b"\r\nHorus 0.2 ['$' for help]\r\n"
             port.write(b"M71T1\n")
             assert port.readline() == b"ok\r\n"
@@ -35,6 +36,29 @@ def serve(proc: subprocess.Popen[str]) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_sim_board_fabscan_dialect() -> None:
+    with subprocess.Popen([sys.executable, "-c", RUNNER, "sim-board", "--pty", "--dialect", "fabscan", "--boot", "0.3"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        assert proc.stdout is not None
+        try:
+            path = proc.stdout.readline().strip()
+            with serial.Serial(path, 57600, timeout=0.2) as port:
+                deadline = time.monotonic() + 5  # lines are lost while the board boots (FabScanPi-Server waits 2 s)
+                while time.monotonic() < deadline and b">" not in port.read(8):
+                    port.write(b"\n")
+                while port.read(64):  # answers to earlier empty lines: read until 0.2 s of silence
+                    pass
+                port.timeout = 2.0
+                port.write(b"M200;\n")
+                assert port.read_until(b">\r\n") == b"M200;\nv.20190211\r\n>\r\n"
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 def test_sim_board_rejects_bad_fault_options() -> None:

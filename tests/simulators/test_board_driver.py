@@ -26,9 +26,9 @@ from lasersurf.simulators.firmware import STEPS_PER_REV, Faults
 STEP = 360.0 / STEPS_PER_REV
 
 
-def session(faults: Faults | None = None) -> tuple[HorusBoard, VirtualClock]:
+def session(faults: Faults | None = None, **options: object) -> tuple[HorusBoard, VirtualClock]:
     clock = VirtualClock()
-    port = mock_port(clock=clock, faults=faults)
+    port = mock_port(clock=clock, faults=faults, **options)  # opening it resets the board (an Arduino)
     return HorusBoard(port, clock=clock), clock
 
 
@@ -56,8 +56,9 @@ def test_speed_and_acceleration_reach_the_board() -> None:
         board.set_acceleration(60)
         sent_at = clock.now()
         board.move_to(90)
-        assert clock.now() - sent_at >= move_time(90, 30, 60)
-        assert clock.now() - sent_at <= move_time(90, 30, 60) + 2 * board.poll_interval
+        # horus-fw answers after the move plus two idle delays of 25 ms (stepper.c st_go_idle)
+        assert clock.now() - sent_at >= move_time(90, 30, 60) + 0.05 - 1e-6
+        assert clock.now() - sent_at <= move_time(90, 30, 60) + 0.05 + board.poll_interval
 
 
 def test_fractional_angles_land_on_whole_steps() -> None:
@@ -93,9 +94,15 @@ def test_open_board_rejects_other_firmware(name: str, error: type[Exception]) ->
         open_board(f"sim://horus?clock=virtual&firmware={name}")
 
 
-def test_open_board_wrong_baud_rate_finds_no_hello() -> None:
-    with pytest.raises(BoardTimeoutError, match="115200 baud"):
+def test_open_board_wrong_baud_rate_reads_garbage_and_names_the_option() -> None:
+    with pytest.raises(WrongFirmwareError, match=r"wrong baud rate: horus-fw runs at 115200.*check --baud"):
         open_board("sim://horus?clock=virtual", baudrate=19200)
+
+
+def test_open_board_bluetooth_build_at_its_baud_rate() -> None:
+    board = open_board("sim://horus?clock=virtual&baud=19200", baudrate=19200)
+    assert board.version == "0.2"
+    board.close()
 
 
 def test_open_board_bad_url() -> None:
@@ -111,8 +118,8 @@ def test_small_latency_is_tolerated() -> None:
         assert board.port.firmware.table_state().angle_deg == 90.0
 
 
-# connect sends 3 lines (G1F, $120, G50); the scenario then sends M17 (4), M71T1 (5), G1X90 (6),
-# M71T2 (7), G1X180 (8): faults hit line 7 while laser 1 is on.
+# connect sends 3 lines ($$, G1F, G50: the board has $120=180 already); the scenario then sends
+# M17 (4), M71T1 (5), G1X90 (6), M71T2 (7), G1X180 (8): faults hit line 7 while laser 1 is on.
 def scenario(board: HorusBoard) -> None:
     with board:
         board.motor_on()
@@ -122,17 +129,17 @@ def scenario(board: HorusBoard) -> None:
         board.move_to(180)
 
 
-@pytest.mark.parametrize(("faults", "error", "message"), [
-    (Faults(latency=5.0), BoardTimeoutError, r"sim://horus: no hello within 3 s after Ctrl-X"),
-    (Faults(latency=2.5), BoardTimeoutError, r"sim://horus: no reply to .*Ctrl-X"),
-    (Faults(drop=7), BoardTimeoutError, r"sim://horus: no reply to 'M71T2'"),
-    (Faults(garbage=7, seed=1), UnexpectedReplyError, r"'M71T2'"),
-    (Faults(reset=7), BoardResetError, r"reset itself .*'M71T2'"),
-    (Faults(stuck=1), MotorStuckError, r"not Idle .*'G1X90'"),
+@pytest.mark.parametrize(("faults", "reset", "error", "message"), [
+    (Faults(latency=1.0), True, BoardTimeoutError, r"sim://horus: no hello within 3 s after Ctrl-X"),
+    (Faults(latency=2.5), False, BoardTimeoutError, r"sim://horus: no reply to .*Ctrl-X"),
+    (Faults(drop=7), True, BoardTimeoutError, r"sim://horus: no reply to 'M71T2'"),
+    (Faults(garbage=7, seed=1), True, UnexpectedReplyError, r"'M71T2'"),
+    (Faults(reset=7), True, BoardResetError, r"reset itself .*'M71T2'"),
+    (Faults(stuck=1), True, MotorStuckError, r"not there .*'G1X90'"),
 ])
-def test_each_fault_gives_its_error_and_leaves_lasers_off(faults: Faults, error: type[Exception],
+def test_each_fault_gives_its_error_and_leaves_lasers_off(faults: Faults, reset: bool, error: type[Exception],
                                                           message: str) -> None:
-    board, clock = session(faults)
+    board, clock = session(faults, auto_reset=reset)
     with pytest.raises(error, match=message):
         scenario(board)
     state = board.port.firmware.table_state()
