@@ -9,7 +9,8 @@ Turntable (laser planes and turntable axis)
 Held views (camera intrinsics)
     The pattern is held at varied poses in front of a still camera; the table does not move. A
     session of such views numbers them as steps (view ``i`` is step ``i``, commanded angle 0) with
-    one laser-off capture each. A plan must name a laser, so laser 1 is listed but never captured.
+    one laser-off capture each: the plan lists no laser (``lasers = ()``, background only);
+    :func:`lasersurf.acquisition.session.record_held_views` records such a session.
 """
 
 from __future__ import annotations

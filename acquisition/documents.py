@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+from importlib import metadata
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
@@ -27,6 +28,8 @@ FORMAT_VERSION = 1
 """Version of the session format; a reader refuses sessions written with a newer one."""
 
 EXIT_STATUSES = ("success", "abort", "fail")
+SOFTWARE = "lasersurf"
+"""The program that records sessions (the start document's ``software`` name)."""
 
 
 class SessionError(AcquisitionError):
@@ -35,6 +38,14 @@ class SessionError(AcquisitionError):
 
 class SessionFormatError(SessionError, ValueError):
     """A session file holds something the format does not allow (names file and line)."""
+
+
+def software_version() -> str:
+    """Installed version of lasersurf ("unknown" when run from an uninstalled checkout)."""
+    try:
+        return metadata.version(SOFTWARE)
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def json_ready(value: Any) -> Any:

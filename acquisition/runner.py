@@ -29,7 +29,6 @@ import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any
 
 from tqdm import tqdm
@@ -37,14 +36,22 @@ from tqdm import tqdm
 from lasersurf.acquisition.board import LASERS, STEPS_PER_REV, Board, BoardError
 from lasersurf.acquisition.camera import Camera, CameraSettings, Frame
 from lasersurf.acquisition.clock import Clock
-from lasersurf.acquisition.documents import Consumer, Document, Event, Resume, Start, Stop, json_ready
+from lasersurf.acquisition.documents import (
+    SOFTWARE,
+    Consumer,
+    Document,
+    Event,
+    Resume,
+    Start,
+    Stop,
+    json_ready,
+    software_version,
+)
 from lasersurf.acquisition.errors import AcquisitionError
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.acquisition.session import PNG_COMPRESSION, RecorderError, encode_frame, frame_name
 
 log = logging.getLogger(__name__)
-
-SOFTWARE = "lasersurf"
 
 
 class TerminatedError(KeyboardInterrupt):
@@ -74,14 +81,6 @@ class ScanResult:
 
     stop: Stop
     processing_errors: tuple[str, ...] = ()
-
-
-def software_version() -> str:
-    """Installed version of lasersurf ("unknown" when run from an uninstalled checkout)."""
-    try:
-        return metadata.version(SOFTWARE)
-    except metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def describe(device: object, attributes: Iterable[str]) -> dict[str, Any]:

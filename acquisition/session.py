@@ -24,19 +24,24 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-from collections.abc import Iterable, Iterator, Sequence
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path, PurePosixPath
 from types import MappingProxyType
+from typing import Any
 
 import cv2
 import numpy as np
 
 from lasersurf.acquisition.board import STEPS_PER_REV
+from lasersurf.acquisition.calibration_plan import held_views_plan
 from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError, TableSource
 from lasersurf.acquisition.clock import Clock
 from lasersurf.acquisition.documents import (
     FORMAT_VERSION,
+    SOFTWARE,
     Consumer,
     Document,
     DocumentRouter,
@@ -47,6 +52,7 @@ from lasersurf.acquisition.documents import (
     Start,
     Stop,
     from_line,
+    software_version,
     to_line,
 )
 from lasersurf.acquisition.plan import PlanError, ScanPlan
@@ -568,3 +574,49 @@ class ReplayCamera:
         meta = dict(event.camera)
         meta["replayed_seq"] = event.seq
         return Frame(loaded.image, self.clock.now(), MappingProxyType(meta))
+
+
+def record_held_views(frames: Sequence[np.ndarray], directory: str | Path, *, camera: Mapping[str, Any],
+                      calibration: Mapping[str, Any], timestamps: Sequence[float] | None = None,
+                      uid: str | None = None, wall_time: Callable[[], float] = time.time) -> Path:
+    """Record views of a held calibration pattern as a session: a start, one laser-off event per view
+    (view ``i`` is step ``i`` of :func:`~lasersurf.acquisition.calibration_plan.held_views_plan`,
+    commanded angle 0), a stop.
+
+    Parameters
+    ----------
+    frames : sequence of (H, W, 3) uint8
+        BGR views, at least one.
+    directory : str or Path
+        The new session directory.
+    camera : mapping
+        Description of the camera for the start document (its frame size is added).
+    calibration : mapping
+        The start document's ``calibration`` facts (procedure, pattern).
+    timestamps : sequence of float, optional
+        Capture time of each view (default 0, 1, 2, ...).
+    uid : str, optional
+        The session's identifier (default a random UUID).
+    wall_time : callable
+        Unix time for the start and stop documents.
+
+    Returns
+    -------
+    Path
+        ``directory``.
+    """
+    if not frames:
+        raise RecorderError(f"{directory}: expected at least one held view, got none")
+    recorder = SessionRecorder(directory)
+    h, w = frames[0].shape[:2]
+    recorder(Start(uid=uid or uuid.uuid4().hex, time=wall_time(), plan=held_views_plan(len(frames)).to_dict(),
+                   board={"name": "none (held views, the table does not move)"},
+                   camera={"width": int(w), "height": int(h), **camera}, calibration=dict(calibration),
+                   software={"name": SOFTWARE, "version": software_version()}))
+    for i, frame in enumerate(frames):
+        png, digest = encode_frame(np.ascontiguousarray(frame))
+        stamp = float(timestamps[i]) if timestamps is not None else float(i)
+        recorder(Event(seq=i + 1, step=i, laser=0, commanded_deg=0.0, angle_deg=0.0, frame=frame_name(i, 0),
+                       sha256=digest, timestamp=stamp, camera={"view": i}, image=frame, png=png))
+    recorder(Stop(time=wall_time(), exit_status="success", reason="", events=len(frames)))
+    return Path(directory)

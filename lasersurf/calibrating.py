@@ -24,9 +24,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-import tomllib
-import uuid
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -34,13 +31,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from lasersurf.acquisition.board import open_board
-from lasersurf.acquisition.calibration_plan import held_views_plan, turntable_plan
-from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
-from lasersurf.acquisition.documents import Event, Start, Stop
-from lasersurf.acquisition.runner import SOFTWARE, ScanRunner, software_version
-from lasersurf.acquisition.session import SessionReader, SessionRecorder, encode_frame, frame_name
+from lasersurf.acquisition.calibration_plan import turntable_plan
+from lasersurf.acquisition.documents import Event
+from lasersurf.acquisition.runner import ScanRunner
+from lasersurf.acquisition.session import SessionReader, SessionRecorder, record_held_views
 from lasersurf.config import ConfigError, ScannerConfig
+from lasersurf.devices import open_rig
 from lasersurf.fitting_outputs import write_report
 from lasersurf.triangulation.calibration import (
     CharucoPattern,
@@ -51,8 +47,10 @@ from lasersurf.triangulation.calibration import (
     TurntableView,
     calibrate_intrinsics,
     calibrate_rig,
+    intrinsics_errors,
+    rig_errors,
 )
-from lasersurf.triangulation.rig import CameraModel, RigModel, RigModelError
+from lasersurf.triangulation.rig import CameraModel, read_calibration
 
 log = logging.getLogger("lasersurf")
 
@@ -61,8 +59,6 @@ STAND_OFFSET_MM = 25.0
 """The simulated pattern's printed face stands this far in front of the axis (toward the camera)."""
 STAND_LIFT_MM = 2.0
 """Height of the simulated plate's bottom edge above the platform (its stand), mm."""
-HELD_EXPOSURE = 4.0
-"""Simulated held views are exposed this many times longer than scan frames."""
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 
 
@@ -141,82 +137,12 @@ class PatternSpec:
         return charuco(self.size, self.square, self.marker, dictionary=DICTIONARIES[self.dictionary])
 
 
-# ---------------------------------------------------------------------------------------------- files
-
-
-def load_camera(path: Path) -> CameraModel:
-    """The ``[camera]`` table of a rig model or camera TOML (``rig.toml``, ``camera.toml``)."""
-    try:
-        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    if not isinstance(doc.get("camera"), dict):
-        raise ConfigError(f"{path}: expected a [camera] table (a rig.toml or camera.toml of lasersurf calibrate)")
-    try:
-        return CameraModel.from_dict(doc["camera"])
-    except RigModelError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-
-
-def load_rig(path: Path) -> RigModel | None:
-    """The whole rig model in a TOML file, or None when it holds only a camera."""
-    doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    if "laser" not in doc and "platform" not in doc:
-        return None
-    try:
-        return RigModel.from_dict(doc)
-    except RigModelError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-
-
-def camera_toml(camera: CameraModel) -> str:
-    """The ``[camera]`` table of the rig model's TOML format."""
-    d = camera.to_dict()
-
-    def value(v: Any) -> str:
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        return repr(float(v)) if isinstance(v, float) else str(int(v))
-
-    lines = ["# lasersurf camera intrinsics (the [camera] table of a rig model)", "", "[camera]"]
-    lines += [f"{k} = {value(d[k])}" for k in ("width", "height", "matrix", "distortion")]
-    return "\n".join(lines) + "\n"
-
-
 # ---------------------------------------------------------------------------------------------- sessions
 
 
-def record_held_views(frames: Sequence[np.ndarray], directory: Path, *, pattern: PatternSpec,
-                      camera: dict[str, Any], timestamps: Sequence[float] | None = None) -> Path:
-    """Record held-pattern views as a session (Start, one laser-off Event per view, Stop).
-
-    Parameters
-    ----------
-    frames : sequence of (H, W, 3) uint8
-        BGR views.
-    directory : Path
-        The new session directory.
-    pattern : PatternSpec
-    camera : dict
-        Description of the camera for the start document.
-    timestamps : sequence of float, optional
-        Capture time of each view (default 0, 1, 2, ...).
-    """
-    recorder = SessionRecorder(directory)
-    plan = held_views_plan(len(frames))
-    h, w = frames[0].shape[:2]
-    recorder(Start(uid=uuid.uuid4().hex, time=time.time(), plan=plan.to_dict(),
-                   board={"name": "none (held views, the table does not move)"},
-                   camera={"width": int(w), "height": int(h), **camera},
-                   calibration={"procedure": "intrinsics", "pattern": pattern.to_dict()},
-                   software={"name": SOFTWARE, "version": software_version()}))
-    for i, frame in enumerate(frames):
-        png, digest = encode_frame(np.ascontiguousarray(frame))
-        stamp = float(timestamps[i]) if timestamps is not None else float(i)
-        recorder(Event(seq=i + 1, step=i, laser=0, commanded_deg=0.0, angle_deg=0.0, frame=frame_name(i, 0),
-                       sha256=digest, timestamp=stamp, camera={"view": i}, image=frame, png=png))
-    recorder(Stop(time=time.time(), exit_status="success", reason="", events=len(frames)))
-    return directory
+def _held(spec: PatternSpec) -> dict[str, Any]:
+    """The start document's calibration facts of a held-views (intrinsics) recording."""
+    return {"procedure": "intrinsics", "pattern": spec.to_dict()}
 
 
 def _procedure(reader: SessionReader, want: str) -> PatternSpec:
@@ -257,63 +183,11 @@ def turntable_views_from_session(session: Path) -> tuple[list[TurntableView], Pa
 # ---------------------------------------------------------------------------------------------- captures
 
 
-def held_poses(camera: CameraModel, target: Any, views: int, rng: np.random.Generator, *,
-               depth: tuple[float, float] = (230.0, 330.0), tilt_deg: tuple[float, float] = (15.0, 45.0),
-               margin: float = 8.0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Poses (rvec (3,), tvec (3,)) of a held board that together cover the image.
-
-    View ``i`` aims at a cell of a ceil(sqrt(views))^2 grid over the image, at a random depth,
-    tilted 15..45 deg about a random in-plane axis and spun by up to 20 deg; the board is slid
-    (same depth) until its whole plate is inside the image with ``margin`` px to spare.
-    """
-    k = camera.K
-    w, h = camera.width, camera.height
-    x0, y0 = target.origin
-    sw, sh = target.size
-    plate = np.array([[x0, y0, 0.0], [x0 + sw, y0, 0.0], [x0 + sw, y0 + sh, 0.0], [x0, y0 + sh, 0.0]])
-    g = int(np.ceil(np.sqrt(views)))
-
-    def place(r: np.ndarray, u: float, v: float, z: float) -> tuple[np.ndarray, np.ndarray]:
-        ray = np.linalg.solve(k, [u, v, 1.0])
-        t = ray * z / ray[2] - r @ target.centre
-        p = plate @ r.T + t
-        return t, p[:, :2] / p[:, 2:] * [k[0, 0], k[1, 1]] + [k[0, 2], k[1, 2]]
-
-    poses = []
-    for i in range(views):
-        fu, fv = ((i % g) + 0.5) / g, ((i // g) % g + 0.5) / g
-        for _ in range(100):
-            u, v = (0.05 + 0.9 * fu) * w, (0.05 + 0.9 * fv) * h
-            z = rng.uniform(*depth)
-            phi = rng.uniform(0.0, 2 * np.pi)
-            tilt = np.radians(rng.uniform(*tilt_deg))
-            spin = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-20.0, 20.0))]))[0]
-            r = cv2.Rodrigues(np.array([np.cos(phi), np.sin(phi), 0.0]) * tilt)[0] @ spin
-            for _ in range(4):
-                _, pix = place(r, u, v, z)
-                u += max(0.0, margin - pix[:, 0].min()) - max(0.0, pix[:, 0].max() - (w - 1 - margin))
-                v += max(0.0, margin - pix[:, 1].min()) - max(0.0, pix[:, 1].max() - (h - 1 - margin))
-            t, pix = place(r, u, v, z)
-            lo, hi = margin / 2, np.array([w - 1, h - 1]) - margin / 2
-            if (pix >= lo).all() and (pix <= hi).all():
-                poses.append((cv2.Rodrigues(r)[0].ravel(), t))
-                break
-    return poses
-
-
 def simulated_held_views(sim: Any, spec: PatternSpec, views: int, *, seed: int) -> list[np.ndarray]:
     """Frames of the pattern held in front of the simulated camera (nothing else in view)."""
-    from lasersurf.simulators.renderer import Renderer
-    from lasersurf.simulators.scene import Scene
-    from lasersurf.simulators.targets import held
+    from lasersurf.simulators.targets import held_views
 
-    target = spec.target()
-    rng = np.random.default_rng(seed)
-    frames = []
-    for rvec, tvec in held_poses(sim.rig.camera, target, views, rng):
-        renderer = Renderer(Scene(object=None, platform=None, background=None, extras=(held(target, rvec, tvec),)), sim)
-        frames.append(renderer.expose(renderer.render_linear(0.0), rng, exposure=HELD_EXPOSURE * sim.params.exposure))
-    return frames
+    return held_views(sim, spec.target(), views, rng=seed)
 
 
 def photo_views(pattern: str) -> tuple[list[np.ndarray], list[float], list[str]]:
@@ -347,22 +221,9 @@ def capture_turntable(config: ScannerConfig, session: Path, *, spec: PatternSpec
 def real_turntable(config: ScannerConfig, session: Path, *, spec: PatternSpec, stand: dict[str, Any],
                    progress: bool | None) -> None:
     """Capture the turntable calibration with the configured board and camera."""
-    from lasersurf.acquisition.clock import SystemClock
-
-    board_cfg, cam_cfg = config.board, config.camera
-    if board_cfg.port is None:
-        raise ConfigError("no board port: give --port (e.g. /dev/ttyUSB0) or [board] port in the configuration")
-    clock = SystemClock()
-    camera = OpenCVCamera(cam_cfg.device, clock=clock, stale_frames=cam_cfg.stale_frames, rotation=cam_cfg.rotation)
-    camera.open()
-    try:
-        camera.configure(CameraSettings(width=cam_cfg.width, height=cam_cfg.height, exposure=cam_cfg.exposure_s))
-        board = open_board(board_cfg.port, baudrate=board_cfg.baudrate, timeout=board_cfg.reply_timeout_s, clock=clock)
-        with board:
-            capture_turntable(config, session, spec=spec, stand=stand, board=board, camera=camera, clock=clock,
-                              progress=progress)
-    finally:
-        camera.close()
+    with open_rig(config) as devices:
+        capture_turntable(config, session, spec=spec, stand=stand, board=devices.board, camera=devices.camera,
+                          clock=devices.clock, progress=progress)
 
 
 def simulated_turntable(config: ScannerConfig, sim: Any, session: Path, *, spec: PatternSpec, lift: float,
@@ -381,34 +242,6 @@ def simulated_turntable(config: ScannerConfig, sim: Any, session: Path, *, spec:
                           clock=scanner.clock, progress=progress)
     finally:
         scanner.close()
-
-
-# ---------------------------------------------------------------------------------------------- errors
-
-
-def intrinsics_errors(camera: CameraModel, true: CameraModel) -> dict[str, Any]:
-    """Focal lengths (%), principal point (px) and distortion coefficients against the truth."""
-    return {
-        "focal_pct": [100.0 * abs(camera.fx / true.fx - 1.0), 100.0 * abs(camera.fy / true.fy - 1.0)],
-        "principal_point_px": float(math.hypot(camera.cx - true.cx, camera.cy - true.cy)),
-        "distortion_max_abs": float(np.abs(camera.dist[:5] - true.dist[:5]).max()),
-    }
-
-
-def rig_errors(rig: RigModel, true: RigModel) -> dict[str, Any]:
-    """Laser normals (deg) and offsets at the true platform centre (mm), axis (deg), centre (mm)."""
-    centre = true.platform.t
-    lasers = {}
-    for laser in rig.lasers:
-        t = true.laser(laser.index)
-        n, nt = np.array(laser.normal), np.array(t.normal)
-        foot = centre - (nt @ centre - t.d) * nt  # the true plane's point nearest the platform centre
-        lasers[str(laser.index)] = {
-            "normal_deg": float(np.degrees(np.arccos(min(1.0, abs(float(n @ nt)))))),
-            "offset_mm": abs(float(n @ foot - laser.d)),
-        }
-    axis = float(np.degrees(np.arccos(min(1.0, float(rig.platform.axis @ true.platform.axis)))))
-    return {"lasers": lasers, "platform": {"axis_deg": axis, "centre_mm": float(np.linalg.norm(rig.platform.t - centre))}}
 
 
 # ---------------------------------------------------------------------------------------------- the command
@@ -463,7 +296,7 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
         session = outdir / ("session" if kind == "intrinsics" else "session-intrinsics")
         intr, spec = _intrinsics(config, session, options, sim, seconds)
         camera = intr.camera
-        (outdir / "camera.toml").write_text(camera_toml(camera), encoding="utf-8")
+        camera.to_toml(outdir / "camera.toml")
         report["intrinsics"] = {**intr.report(), "pattern": spec.to_dict(), "session": str(options.replay or session)}
         if sim is not None:
             report.setdefault("errors", {})["intrinsics"] = intrinsics_errors(camera, sim.rig.camera)
@@ -471,7 +304,7 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
         base_rig = None
         if camera is None:
             if base is not None:
-                camera, base_rig = load_camera(base), load_rig(base)
+                camera, base_rig = read_calibration(base)
                 report["camera_source"] = str(base)
             elif sim is not None:
                 camera = sim.rig.camera
@@ -508,11 +341,11 @@ def _intrinsics(config: ScannerConfig, session: Path, options: CalibrateOptions,
         if sim is not None:
             log.info("rendering %d held views of the %s", options.views, spec.kind)
             frames = simulated_held_views(sim, spec, options.views, seed=config.simulation.seed)
-            record_held_views(frames, session, pattern=spec, camera={"type": "SimulatedCamera"})
+            record_held_views(frames, session, camera={"type": "SimulatedCamera"}, calibration=_held(spec))
         elif options.frames is not None:
             frames, stamps, names = photo_views(options.frames)
-            record_held_views(frames, session, pattern=spec, camera={"type": "photos", "source": options.frames},
-                              timestamps=stamps)
+            record_held_views(frames, session, camera={"type": "photos", "source": options.frames},
+                              calibration=_held(spec), timestamps=stamps)
             log.info("%d photos recorded", len(names))
         else:
             raise ConfigError("calibrate intrinsics: give --frames 'photos/*.png' (views of the pattern) or --simulate")

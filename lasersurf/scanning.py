@@ -15,14 +15,14 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from lasersurf.acquisition.board import STEPS_PER_REV, open_board
+from lasersurf.acquisition.board import STEPS_PER_REV
 from lasersurf.acquisition.documents import Document, DocumentRouter, Event, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
-from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
 from lasersurf.acquisition.resume import resume_scan
 from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, TerminatedError
 from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
+from lasersurf.devices import open_rig
 from lasersurf.fitting_outputs import fit_grid, write_report
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
@@ -287,23 +287,9 @@ def real_scan(
     progress: bool | None = None,
 ) -> dict[str, Any]:
     """A scan with the board and camera of the configuration and a calibrated rig model."""
-    from lasersurf.acquisition.clock import SystemClock
-
-    clock = SystemClock()
-    board_cfg, cam_cfg = config.board, config.camera
-    if board_cfg.port is None:
-        raise ConfigError("no board port: give --port (e.g. /dev/ttyUSB0) or [board] port in the configuration")
-    camera = OpenCVCamera(cam_cfg.device, clock=clock, stale_frames=cam_cfg.stale_frames, rotation=cam_cfg.rotation)
-    camera.open()
-    try:
-        camera.configure(CameraSettings(width=cam_cfg.width, height=cam_cfg.height, exposure=cam_cfg.exposure_s))
-        board = open_board(board_cfg.port, baudrate=board_cfg.baudrate, timeout=board_cfg.reply_timeout_s,
-                           clock=clock, connect=resume is None)
-        with board:
-            part, recon = _scan(config, outdir, board, camera, clock, rig.to_dict(), resume=resume,
-                                confirm_reset=confirm_reset, progress=progress, rig=rig)
-    finally:
-        camera.close()
+    with open_rig(config, connect=resume is None) as devices:
+        part, recon = _scan(config, outdir, devices.board, devices.camera, devices.clock, rig.to_dict(), resume=resume,
+                            confirm_reset=confirm_reset, progress=progress, rig=rig)
     return finish(recon, outdir, config, scan=part)
 
 

@@ -9,18 +9,24 @@ board's outer top-left corner, indexed by ChArUco id.
 
 Place a target held freely with :func:`held` (pose in the camera frame) or standing on the
 turntable with :func:`standing` (it turns with the table and the lasers cross it).
+:func:`held_view_poses` plans the held poses of an intrinsics calibration (its tilt schedule a
+parameter) and :func:`held_views` renders them.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from lasersurf.simulators.errors import SimulatorError
-from lasersurf.simulators.scene import ImageAlbedo, PlacedSurface, Surface
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import ImageAlbedo, PlacedSurface, Scene, Surface
+from lasersurf.simulators.simrig import SimulatedRig
+from lasersurf.triangulation.rig import CameraModel
 
 TEXELS_PER_MM = 10.0
 """Texture resolution of generated targets."""
@@ -166,3 +172,139 @@ def standing(target: Target, *, offset: float = 0.0, lift: float = 0.0, turn_deg
     """The target standing on the turntable (see :func:`standing_pose`); it turns with the table."""
     rot, trans = standing_pose(target, offset=offset, lift=lift, turn_deg=turn_deg)
     return PlacedSurface(target.surface, rot, trans, on_turntable=True)
+
+
+# ---------------------------------------------------------------------------------------------- held views
+
+
+@dataclass(frozen=True)
+class RandomTilts:
+    """Tilt schedule: every view tilted by a uniform random angle in ``[lo_deg, hi_deg]`` about a
+    uniformly random in-plane axis (the plan ``lasersurf calibrate --simulate`` renders)."""
+
+    lo_deg: float = 15.0
+    hi_deg: float = 45.0
+
+    def __call__(self, view: int, rng: np.random.Generator) -> tuple[float, float]:
+        """(axis direction, tilt), radians, of view ``view``."""
+        phi = rng.uniform(0.0, 2 * np.pi)
+        return phi, math.radians(rng.uniform(self.lo_deg, self.hi_deg))
+
+
+@dataclass(frozen=True)
+class CycledTilts:
+    """Tilt schedule: view ``i`` tilted by ``tilts_deg[i % len(tilts_deg)]`` about an in-plane axis
+    turned by the golden angle from view to view (+- 0.2 rad), so every plan tilts the board both
+    ways about both image axes."""
+
+    tilts_deg: tuple[float, ...] = (45.0, 30.0, 40.0, 20.0)
+
+    def __call__(self, view: int, rng: np.random.Generator) -> tuple[float, float]:
+        """(axis direction, tilt), radians, of view ``view``."""
+        phi = view * np.pi * (3.0 - np.sqrt(5.0)) + rng.uniform(-0.2, 0.2)
+        return phi, math.radians(self.tilts_deg[view % len(self.tilts_deg)])
+
+
+TiltSchedule = Callable[[int, np.random.Generator], tuple[float, float]]
+
+
+def held_view_poses(camera: CameraModel, target: Target, views: int, *, rng: int | np.random.Generator | None = None,
+                    tilts: TiltSchedule = RandomTilts(), depth: tuple[float, float] = (230.0, 330.0),
+                    margin: float = 8.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses of a board held in front of the camera that together cover the image, out to the corners.
+
+    View ``i`` aims at a cell of a ceil(sqrt(views))^2 grid over the image, at a random depth,
+    tilted as ``tilts`` says and spun by up to 20 deg; the board is then slid (same depth) until
+    its whole plate is inside the image with ``margin`` px to spare. A view that cannot be placed
+    in 100 draws is left out.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Image size and ``K`` (distortion is ignored when placing).
+    target : Target
+    views : int
+        Number of views asked for.
+    rng : int, Generator or None
+        Seed or generator of the random depths, tilts and spins.
+    tilts : callable
+        ``tilts(i, rng) -> (axis direction, tilt)`` in radians: :class:`RandomTilts` (default) or
+        :class:`CycledTilts`.
+    depth : (float, float)
+        Range of the board centre's depth, mm.
+    margin : float
+        Pixels between the plate and the image border.
+
+    Returns
+    -------
+    list of (rvec (3,), tvec (3,))
+        ``x_cam = R(rvec) x_target + tvec`` (mm), as :func:`held` takes them.
+    """
+    rng = np.random.default_rng(rng)
+    k = camera.K
+    w, h = camera.width, camera.height
+    x0, y0 = target.origin
+    sw, sh = target.size
+    plate = np.array([[x0, y0, 0.0], [x0 + sw, y0, 0.0], [x0 + sw, y0 + sh, 0.0], [x0, y0 + sh, 0.0]])
+    g = int(np.ceil(np.sqrt(views)))
+
+    def place(r: np.ndarray, u: float, v: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+        ray = np.linalg.solve(k, [u, v, 1.0])
+        t = ray * z / ray[2] - r @ target.centre
+        p = plate @ r.T + t
+        return t, p[:, :2] / p[:, 2:] * [k[0, 0], k[1, 1]] + [k[0, 2], k[1, 2]]
+
+    poses = []
+    for i in range(views):
+        fu, fv = ((i % g) + 0.5) / g, ((i // g) % g + 0.5) / g
+        for _ in range(100):
+            u, v = (0.05 + 0.9 * fu) * w, (0.05 + 0.9 * fv) * h
+            z = rng.uniform(*depth)
+            phi, tilt = tilts(i, rng)
+            spin = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-20.0, 20.0))]))[0]
+            r = cv2.Rodrigues(np.array([np.cos(phi), np.sin(phi), 0.0]) * tilt)[0] @ spin
+            for _ in range(4):
+                _, pix = place(r, u, v, z)
+                u += max(0.0, margin - pix[:, 0].min()) - max(0.0, pix[:, 0].max() - (w - 1 - margin))
+                v += max(0.0, margin - pix[:, 1].min()) - max(0.0, pix[:, 1].max() - (h - 1 - margin))
+            t, pix = place(r, u, v, z)
+            lo, hi = margin / 2, np.array([w - 1, h - 1]) - margin / 2
+            if (pix >= lo).all() and (pix <= hi).all():
+                poses.append((cv2.Rodrigues(r)[0].ravel(), t))
+                break
+    return poses
+
+
+HELD_EXPOSURE = 4.0
+"""Held calibration views are exposed this many times longer than scan frames."""
+
+
+def held_views(sim: SimulatedRig, target: Target, views: int, *, rng: int | np.random.Generator | None = None,
+               tilts: TiltSchedule = RandomTilts(), exposure: float = HELD_EXPOSURE) -> list[np.ndarray]:
+    """Frames of ``target`` held in front of the simulated camera (nothing else in view).
+
+    The poses are :func:`held_view_poses`'s; the same generator then draws the sensor noise.
+
+    Parameters
+    ----------
+    sim : SimulatedRig
+    target : Target
+    views : int
+    rng : int, Generator or None
+        Seed or generator of the poses and the noise.
+    tilts : callable
+        The tilt schedule (see :func:`held_view_poses`).
+    exposure : float
+        Exposure as a multiple of the rig's scan exposure.
+
+    Returns
+    -------
+    list of (H, W, 3) uint8
+        BGR frames, one per placed view.
+    """
+    rng = np.random.default_rng(rng)
+    frames = []
+    for rvec, tvec in held_view_poses(sim.rig.camera, target, views, rng=rng, tilts=tilts):
+        renderer = Renderer(Scene(object=None, platform=None, background=None, extras=(held(target, rvec, tvec),)), sim)
+        frames.append(renderer.expose(renderer.render_linear(0.0), rng, exposure=exposure * sim.params.exposure))
+    return frames

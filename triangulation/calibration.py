@@ -30,6 +30,7 @@ so that the board's y axis points down the image; then every view's origin is th
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -462,3 +463,47 @@ def calibrate_rig(camera: CameraModel, views: Sequence[TurntableView], pattern: 
         "lasers": laser_report,
     }
     return RigCalibration(rig, report)
+
+
+# ---------------------------------------------------------------------------------------------- against a known rig
+
+
+def intrinsics_errors(camera: CameraModel, true: CameraModel) -> dict[str, Any]:
+    """How far calibrated intrinsics are from known ones (a simulated rig's truth).
+
+    Returns
+    -------
+    dict
+        ``focal_pct`` [fx, fy] relative errors, %; ``principal_point_px`` distance, px;
+        ``distortion_max_abs`` largest difference of the five OpenCV coefficients.
+    """
+    return {
+        "focal_pct": [100.0 * abs(camera.fx / true.fx - 1.0), 100.0 * abs(camera.fy / true.fy - 1.0)],
+        "principal_point_px": float(math.hypot(camera.cx - true.cx, camera.cy - true.cy)),
+        "distortion_max_abs": float(np.abs(camera.dist[:5] - true.dist[:5]).max()),
+    }
+
+
+def rig_errors(rig: RigModel, true: RigModel) -> dict[str, Any]:
+    """How far a calibrated rig's laser planes and turntable are from known ones.
+
+    Returns
+    -------
+    dict
+        ``lasers``: per laser index (str) ``normal_deg`` (angle between the normals, deg) and
+        ``offset_mm`` (distance of the true plane's point nearest the true platform centre from
+        the calibrated plane, mm); ``platform``: ``axis_deg`` (angle between the axes, deg) and
+        ``centre_mm`` (distance between the platform centres, mm).
+    """
+    centre = true.platform.t
+    lasers = {}
+    for laser in rig.lasers:
+        t = true.laser(laser.index)
+        n, nt = np.array(laser.normal), np.array(t.normal)
+        foot = centre - (nt @ centre - t.d) * nt  # the true plane's point nearest the platform centre
+        lasers[str(laser.index)] = {
+            "normal_deg": float(np.degrees(np.arccos(min(1.0, abs(float(n @ nt)))))),
+            "offset_mm": abs(float(n @ foot - laser.d)),
+        }
+    axis = float(np.degrees(np.arccos(min(1.0, float(rig.platform.axis @ true.platform.axis)))))
+    return {"lasers": lasers, "platform": {"axis_deg": axis, "centre_mm": float(np.linalg.norm(rig.platform.t - centre))}}

@@ -231,6 +231,33 @@ class CameraModel:
         )
 
 
+    def to_toml_string(self) -> str:
+        """The ``[camera]`` table of the rig model's TOML format, alone (``camera.toml``)."""
+        lines = ["# lasersurf camera intrinsics (the [camera] table of a rig model)", "", "[camera]", *self._toml_lines()]
+        return "\n".join(lines) + "\n"
+
+    def _toml_lines(self) -> list[str]:
+        cam = self.to_dict()
+        return [f"{k} = {_toml_value(cam[k])}" for k in ("width", "height", "matrix", "distortion")]
+
+    def to_toml(self, path: str | Path) -> Path:
+        """Write ``camera.toml``; returns its path."""
+        path = Path(path)
+        path.write_text(self.to_toml_string(), encoding="utf-8")
+        return path
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> CameraModel:
+        """The ``[camera]`` table of a camera or rig model TOML file (``camera.toml``, ``rig.toml``)."""
+        doc = _read_toml(path)
+        if not isinstance(doc.get("camera"), dict):
+            raise RigModelError(f"{path}: expected a [camera] table (a rig.toml or camera.toml of lasersurf calibrate)")
+        try:
+            return cls.from_dict(doc["camera"])
+        except RigModelError as exc:
+            raise RigModelError(f"{path}: {exc}") from None
+
+
 @dataclass(frozen=True)
 class LaserPlane:
     """One laser's light sheet as a plane ``normal . x = d`` in the camera frame (mm).
@@ -466,9 +493,8 @@ class RigModel:
 
     def to_toml_string(self) -> str:
         """The TOML document (written by hand; floats in shortest round-trip form)."""
-        cam = self.camera.to_dict()
         lines = ["# lasersurf rig model: camera frame x right, y down, z forward; mm", "", "[camera]"]
-        lines += [f"{k} = {_toml_value(cam[k])}" for k in ("width", "height", "matrix", "distortion")]
+        lines += self.camera._toml_lines()
         for laser in self.lasers:
             lines += ["", "[[laser]]", f"index = {laser.index}", f"plane = {_toml_value(laser.to_dict()['plane'])}"]
         plat = self.platform.to_dict()
@@ -505,3 +531,27 @@ class RigModel:
         except UnicodeDecodeError:
             raise RigModelError(f"{path}: not valid TOML: not UTF-8 text") from None
         return cls.from_toml_string(text, source=str(path))
+
+
+def _read_toml(path: str | Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise RigModelError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise RigModelError(f"{path}: not valid TOML: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RigModelError(f"{path}: not valid TOML ({exc})") from None
+
+
+def read_calibration(path: str | Path) -> tuple[CameraModel, RigModel | None]:
+    """The camera of a ``camera.toml`` or ``rig.toml``, and the whole rig model when the file holds
+    lasers or a platform (None for a camera alone)."""
+    camera = CameraModel.from_toml(path)
+    doc = _read_toml(path)
+    if "laser" not in doc and "platform" not in doc:
+        return camera, None
+    try:
+        return camera, RigModel.from_dict(doc)
+    except RigModelError as exc:
+        raise RigModelError(f"{path}: {exc}") from None

@@ -32,6 +32,7 @@ from lasersurf.acquisition.session import (
     UnsafePathError,
     encode_frame,
     frame_name,
+    record_held_views,
     replay,
 )
 
@@ -241,3 +242,21 @@ def test_append_removes_stray_temporary_frames(tmp_path: Path) -> None:
     SessionRecorder(tmp_path / "s", append=True)
     assert not stray.exists()
     assert os.listdir(tmp_path / "s" / "frames") == ["step00000_laser0.png"]
+
+
+def test_held_views_are_recorded_as_a_laser_off_session(tmp_path: Path) -> None:
+    views = [np.full((6, 8, 3), 30 * i, np.uint8) for i in range(3)]
+    times = iter([100.0, 107.5])
+    record_held_views(views, tmp_path / "held", camera={"type": "photos"}, calibration={"procedure": "intrinsics"},
+                      timestamps=[1.0, 2.0, 4.0], uid="u1", wall_time=lambda: next(times))
+    reader = SessionReader(tmp_path / "held")
+    assert reader.complete and reader.start.uid == "u1" and reader.start.time == 100.0 and reader.stop.time == 107.5
+    assert reader.start.camera == {"width": 8, "height": 6, "type": "photos"}
+    assert reader.plan.captures == (0,) and reader.plan.step_count == 3
+    events = reader.events
+    assert [(e.step, e.laser, e.timestamp, e.angle_deg) for e in events] == [(0, 0, 1.0, 0.0), (1, 0, 2.0, 0.0),
+                                                                             (2, 0, 4.0, 0.0)]
+    for event, view in zip(events, views):
+        np.testing.assert_array_equal(reader.load(event).image, view)
+    with pytest.raises(RecorderError, match="at least one held view"):
+        record_held_views([], tmp_path / "none", camera={}, calibration={})

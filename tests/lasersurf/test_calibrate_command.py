@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lasersurf.calibrating import camera_toml, intrinsics_errors, load_camera, rig_errors
 from lasersurf.cli import main
-from lasersurf.triangulation.rig import RigModel
+from lasersurf.triangulation.calibration import intrinsics_errors, rig_errors
+from lasersurf.triangulation.rig import CameraModel, RigModel
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-small.toml"
 SMALL = ["--config", str(CONFIG)]
@@ -62,7 +62,7 @@ def test_simulated_lasers_within_the_calibration_bounds(lasers_run: Path) -> Non
 def test_replayed_calibration_session_gives_the_same_rig(lasers_run: Path, tmp_path: Path) -> None:
     truth = RigModel.from_toml(lasers_run / "ground_truth" / "rig.toml")
     camera = tmp_path / "camera.toml"
-    camera.write_text(camera_toml(truth.camera))
+    camera.write_text(truth.camera.to_toml_string())
     out = tmp_path / "again"
     assert main(["-q", "calibrate", "lasers", "--replay", str(lasers_run / "session"), "--camera-calibration",
                  str(camera), "-o", str(out)]) == 0
@@ -72,7 +72,7 @@ def test_replayed_calibration_session_gives_the_same_rig(lasers_run: Path, tmp_p
 
 def test_simulated_intrinsics(intrinsics_run: Path, capsys) -> None:
     report = json.loads((intrinsics_run / "report.json").read_text())
-    camera = load_camera(intrinsics_run / "camera.toml")
+    camera = CameraModel.from_toml(intrinsics_run / "camera.toml")
     truth = RigModel.from_toml(intrinsics_run / "ground_truth" / "rig.toml").camera
     errors = intrinsics_errors(camera, truth)
     assert report["errors"]["intrinsics"] == errors
@@ -89,7 +89,7 @@ def test_intrinsics_from_photos(intrinsics_run: Path, tmp_path: Path) -> None:
     """The real-camera path: the simulated run's recorded views as photos give the same intrinsics."""
     photos = str(intrinsics_run / "session" / "frames" / "*.png")
     assert main(["-q", "calibrate", "intrinsics", "--frames", photos, "-o", str(tmp_path)]) == 0
-    assert load_camera(tmp_path / "camera.toml") == load_camera(intrinsics_run / "camera.toml")
+    assert CameraModel.from_toml(tmp_path / "camera.toml") == CameraModel.from_toml(intrinsics_run / "camera.toml")
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["intrinsics"]["views"] == 20 and "errors" not in report
     assert not (tmp_path / "ground_truth").exists()
@@ -117,7 +117,7 @@ def test_missing_port_and_origin_height_are_refused(tmp_path: Path, capsys) -> N
     camera = tmp_path / "camera.toml"
     from lasersurf.simulators.simrig import ciclop_small
 
-    camera.write_text(camera_toml(ciclop_small().rig.camera))
+    camera.write_text(ciclop_small().rig.camera.to_toml_string())
     argv = ["calibrate", "lasers", "--camera-calibration", str(camera), "-o", str(tmp_path / "out")]
     assert main(argv) == 2
     assert "--origin-height: expected the height" in capsys.readouterr().err
@@ -143,5 +143,5 @@ def test_simulated_all_full_size(tmp_path: Path) -> None:
         assert laser["normal_deg"] <= 0.05 and laser["offset_mm"] <= 0.1, errors
     assert errors["platform"]["axis_deg"] <= 0.05 and errors["platform"]["centre_mm"] <= 0.1, errors
     rig = RigModel.from_toml(tmp_path / "rig.toml")
-    assert rig.camera == load_camera(tmp_path / "camera.toml")
+    assert rig.camera == CameraModel.from_toml(tmp_path / "camera.toml")
     assert (tmp_path / "session" / "session.jsonl").is_file() and (tmp_path / "session-intrinsics" / "session.jsonl").is_file()

@@ -9,7 +9,18 @@ import pytest
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.scene import Scene, sphere
 from lasersurf.simulators.simrig import SimulatedRig, ciclop
-from lasersurf.simulators.targets import Target, TargetError, charuco, chessboard, held, standing, standing_pose
+from lasersurf.simulators.targets import (
+    CycledTilts,
+    RandomTilts,
+    Target,
+    TargetError,
+    charuco,
+    chessboard,
+    held,
+    held_view_poses,
+    standing,
+    standing_pose,
+)
 from lasersurf.triangulation.rig import rotation_about_z
 
 POSES = [np.array([0.25, -0.35, 0.05]), np.array([-0.3, 0.4, 0.1])]
@@ -114,3 +125,31 @@ def test_target_with_object_and_bad_sizes(rig: SimulatedRig) -> None:
     both = Renderer(Scene(object=sphere(40.0), extras=(held(target, rvec, t),)), rig).render(0.0)
     alone = Renderer(Scene(object=None, extras=(held(target, rvec, t),)), rig).render(0.0)
     assert both.shape == alone.shape and np.any(both != alone)
+
+
+@pytest.mark.parametrize("tilts", [RandomTilts(), CycledTilts()], ids=["random", "cycled"])
+def test_held_view_poses_cover_the_image_with_whole_plates(rig: SimulatedRig, tilts) -> None:
+    camera, target = rig.rig.camera, chessboard()
+    poses = held_view_poses(camera, target, 16, rng=4, tilts=tilts)
+    assert len(poses) == 16
+    x0, y0 = target.origin
+    w, h = target.size
+    plate = np.array([[x0, y0, 0.0], [x0 + w, y0, 0.0], [x0 + w, y0 + h, 0.0], [x0, y0 + h, 0.0]])
+    covered = np.zeros((camera.height, camera.width), np.uint8)
+    angles = []
+    for rvec, tvec in poses:
+        px, _ = cv2.projectPoints(plate, rvec, tvec, camera.K, None)  # plain OpenCV, no distortion
+        px = px.reshape(-1, 2)
+        assert (px >= 4.0).all() and (px <= [camera.width - 5.0, camera.height - 5.0]).all()
+        cv2.fillConvexPoly(covered, np.round(px).astype(np.int32), 1)
+        normal = cv2.Rodrigues(rvec)[0][:, 2]
+        angles.append(np.degrees(np.arccos(abs(normal[2]))))  # the board's tilt from facing the camera
+    # measured with 16 views (rng 4): 82-86 % of the image seen, every corner within 9 % of the diagonal
+    assert covered.mean() >= 0.75
+    rows, cols = np.nonzero(covered)
+    diagonal = np.hypot(camera.width, camera.height)
+    for corner in ((0, 0), (camera.width - 1, 0), (0, camera.height - 1), (camera.width - 1, camera.height - 1)):
+        assert np.hypot(cols - corner[0], rows - corner[1]).min() <= 0.12 * diagonal, corner
+    assert 10.0 <= min(angles) and max(angles) <= 50.0, angles  # tilted 15..45 deg, give or take the view ray
+    again = held_view_poses(camera, target, 16, rng=4, tilts=tilts)
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(poses, again))

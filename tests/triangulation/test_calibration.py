@@ -11,7 +11,8 @@ import pytest
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.scene import Scene, sphere
 from lasersurf.simulators.simrig import ciclop, ciclop_small
-from lasersurf.simulators.targets import Target, charuco, chessboard, held, standing
+from lasersurf.simulators.targets import CycledTilts, Target, charuco, chessboard, held, standing
+from lasersurf.simulators.targets import held_views as simulated_held_views
 from lasersurf.triangulation.calibration import (
     CalibrationError,
     CharucoPattern,
@@ -32,60 +33,10 @@ VIEWS = 24
 BOARD = dict(inner=(11, 8), square=10.0)  # the held chessboard for intrinsics
 
 
-def held_view_plan(camera: CameraModel, target: Target, views: int, rng: np.random.Generator, *,
-                   depth: tuple[float, float] = (230.0, 330.0), tilts: tuple[float, ...] = (45.0, 30.0, 40.0, 20.0),
-                   margin: float = 8.0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Poses (rvec, tvec) of a held board covering the image: a grid of aim points out to the corners.
-
-    View i: an aim point in cell i of a ceil(sqrt(views))^2 grid over the image, a depth, a tilt
-    cycling through ``tilts`` about an in-plane axis turned by the golden angle from view to view
-    (so every plan tilts the board both ways about both image axes) and a small random spin; the
-    board is then slid (same depth) until its whole plate is inside the image with ``margin`` px
-    to spare.
-    """
-    k = camera.K
-    w, h = camera.width, camera.height
-    x0, y0 = target.origin
-    sw, sh = target.size
-    plate = np.array([[x0, y0, 0.0], [x0 + sw, y0, 0.0], [x0 + sw, y0 + sh, 0.0], [x0, y0 + sh, 0.0]])
-    g = int(np.ceil(np.sqrt(views)))
-
-    def project(r: np.ndarray, t: np.ndarray) -> np.ndarray:
-        p = plate @ r.T + t
-        return p[:, :2] / p[:, 2:] * [k[0, 0], k[1, 1]] + [k[0, 2], k[1, 2]]
-
-    poses = []
-    for i in range(views):
-        fu, fv = ((i % g) + 0.5) / g, ((i // g) % g + 0.5) / g
-        for _ in range(100):
-            u, v = (0.05 + 0.9 * fu) * w, (0.05 + 0.9 * fv) * h
-            z = rng.uniform(*depth)
-            phi = i * np.pi * (3.0 - np.sqrt(5.0)) + rng.uniform(-0.2, 0.2)
-            tilt = np.radians(tilts[i % len(tilts)])
-            r = cv2.Rodrigues(np.array([np.cos(phi), np.sin(phi), 0.0]) * tilt)[0] @ cv2.Rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-20, 20))]))[0]
-            for _ in range(4):
-                ray = np.linalg.solve(k, [u, v, 1.0])
-                t = ray * z / ray[2] - r @ target.centre
-                pix = project(r, t)
-                u += max(0.0, margin - pix[:, 0].min()) - max(0.0, pix[:, 0].max() - (w - 1 - margin))
-                v += max(0.0, margin - pix[:, 1].min()) - max(0.0, pix[:, 1].max() - (h - 1 - margin))
-            ray = np.linalg.solve(k, [u, v, 1.0])
-            t = ray * z / ray[2] - r @ target.centre
-            pix = project(r, t)
-            if pix[:, 0].min() >= margin / 2 and pix[:, 0].max() <= w - 1 - margin / 2 and pix[:, 1].min() >= margin / 2 and pix[:, 1].max() <= h - 1 - margin / 2:
-                poses.append((cv2.Rodrigues(r)[0].ravel(), t))
-                break
-    return poses
-
-
 def held_views(sim, target: Target, views: int, seed: int) -> list[np.ndarray]:
-    """Frames of a board held in front of the camera (nothing else in view), default noise, long exposure."""
-    rng = np.random.default_rng(seed)
-    frames = []
-    for rvec, tvec in held_view_plan(sim.rig.camera, target, views, rng):
-        renderer = Renderer(Scene(object=None, platform=None, background=None, extras=(held(target, rvec, tvec),)), sim)
-        frames.append(renderer.expose(renderer.render_linear(0.0), rng, exposure=BRIGHT * sim.params.exposure))
-    return frames
+    """Frames of a board held in front of the camera (nothing else in view), default noise, long exposure;
+    tilts cycled through 45, 30, 40, 20 deg about axes turned by the golden angle."""
+    return simulated_held_views(sim, target, views, rng=seed, tilts=CycledTilts(), exposure=BRIGHT)
 
 
 def intrinsics_errors(camera: CameraModel, true: CameraModel) -> tuple[float, float, float]:

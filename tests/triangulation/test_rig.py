@@ -15,6 +15,7 @@ from lasersurf.triangulation.rig import (
     PlatformPose,
     RigModel,
     RigModelError,
+    read_calibration,
     rotation_about_z,
 )
 
@@ -124,3 +125,18 @@ def test_laser_plane_ray_intersection() -> None:
     np.testing.assert_allclose(laser.signed_distance(pts), 0.0, atol=1e-9)
     with pytest.raises(RigModelError, match="no laser 7"):
         make_rig().laser(7)
+
+
+def test_camera_toml_round_trip_and_rig_or_camera_files(tmp_path: Path) -> None:
+    rig = make_rig()
+    camera_file = rig.camera.to_toml(tmp_path / "camera.toml")
+    assert camera_file.read_text().startswith("# lasersurf camera intrinsics")
+    assert CameraModel.from_toml(camera_file) == rig.camera
+    assert read_calibration(camera_file) == (rig.camera, None)
+    rig_file = rig.to_toml(tmp_path / "rig.toml")
+    assert CameraModel.from_toml(rig_file) == rig.camera and read_calibration(rig_file) == (rig.camera, rig)
+    (tmp_path / "bad.toml").write_text("[platform]\n")
+    with pytest.raises(RigModelError, match=r"bad.toml: expected a \[camera\] table"):
+        CameraModel.from_toml(tmp_path / "bad.toml")
+    with pytest.raises(RigModelError, match="none.toml: cannot read it"):
+        read_calibration(tmp_path / "none.toml")
