@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from lasersurf.acquisition.board import HorusBoard, open_board
+from lasersurf.acquisition.board import Board, open_board
 from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
 from lasersurf.acquisition.clock import Clock, SystemClock
 from lasersurf.config import ConfigError, ScannerConfig
@@ -21,7 +21,7 @@ from lasersurf.config import ConfigError, ScannerConfig
 class Devices:
     """An opened rig: its board, its camera and the clock both run on."""
 
-    board: HorusBoard
+    board: Board
     camera: OpenCVCamera
     clock: Clock
 
