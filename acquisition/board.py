@@ -30,6 +30,7 @@ import glob
 import logging
 import math
 import re
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -282,6 +283,9 @@ def _port_name(port: Any) -> str:
 class LineBoard:
     """Line I/O of a board on an opened pyserial port: deadlines on an injected clock, failures marked.
 
+    The public commands of the drivers built on it may be called from several threads (a web
+    view asking for the status while a scan runs): one command runs at a time.
+
     Parameters
     ----------
     port : serial.SerialBase
@@ -305,6 +309,7 @@ class LineBoard:
         self.reply_timeout = positive("reply_timeout", reply_timeout)
         self._close_port = close_port
         self._rx = bytearray(received)
+        self._lock = threading.RLock()  # one command at a time, whichever thread asks (a web UI polling status)
         self._closed = False
         self._state_unknown = False  # set by any failure: close() recovers the board first
         self._disconnected = False
@@ -379,6 +384,11 @@ class LineBoard:
         ``ready``: a board of this kind ever answered (else nothing is sent). Closes the port if
         it owns it; raises :class:`BoardError` listing what could not be confirmed, with ``hint``.
         """
+        with self._lock:
+            self._shut_down_locked(commands, ready=ready, recover=recover, hint=hint)
+
+    def _shut_down_locked(self, commands: Sequence[str], *, ready: bool, recover: Callable[[], object],
+                          hint: str) -> None:
         if self._closed:
             return
         self._closed = True
@@ -425,19 +435,23 @@ class LineBoard:
 
 
 class _Failing:
-    """Context that marks the board state unknown when a command fails (close() then recovers)."""
+    """Context of every public command: one at a time (the board's lock), and a failure marks the
+    board's state unknown (close() then recovers it first)."""
 
     def __init__(self, board: LineBoard) -> None:
         self.board = board
 
     def __enter__(self) -> None:
+        self.board._lock.acquire()
         if self.board._closed:
+            self.board._lock.release()
             raise BoardError(f"{self.board.name}: board is closed")
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         if exc is not None:
             self.board._state_unknown = True
+        self.board._lock.release()
 
 
 class HorusBoard(LineBoard):

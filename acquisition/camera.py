@@ -8,6 +8,7 @@ frames already in the buffer show the old scene, so :meth:`Camera.flush` reads a
 
 from __future__ import annotations
 
+import glob
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -203,7 +204,11 @@ class OpenCVCamera:
         cap = cv2.VideoCapture(self.source, self.backend)
         if not cap.isOpened():
             cap.release()
-            raise CameraUnavailableError(f"camera {self.source!r}: cannot open it (absent, busy or not a video source)")
+            present = sorted(glob.glob("/dev/video*"))
+            where = f"video devices present now: {', '.join(present)}" if present else "no /dev/video* is present now"
+            raise CameraUnavailableError(
+                f"camera {self.source!r}: cannot open it (absent, busy or not a video source); give the camera with "
+                f"--camera: an index (0, 1...), a device (/dev/video*; {where}), a video file or a stream URL")
         self._cap = cap
 
     def _need(self) -> cv2.VideoCapture:

@@ -2,7 +2,7 @@
 
 A file may hold any of these tables (defaults apply to the rest)::
 
-    [board]            port, baudrate, reply_timeout_s
+    [board]            port, dialect (horus, fabscan, auto), baudrate, reply_timeout_s
     [camera]           device, width, height, exposure_s, rotation, stale_frames
     [plan]             acquisition.plan.ScanPlan
     [detection]        triangulation.laser_line.DetectionConfig
@@ -38,7 +38,9 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class BoardConfig:
     port: str | None = None
-    baudrate: int = field(default=115200, metadata=limits(choices=(9600, 19200, 38400, 57600, 115200, 230400, 250000)))
+    dialect: str = field(default="horus", metadata=limits(choices=("horus", "fabscan", "auto")))
+    # None: the dialect's rate (115200 horus-fw, 19200 its Bluetooth build; 57600 FabScan)
+    baudrate: int | None = field(default=None, metadata=limits(choices=(9600, 19200, 38400, 57600, 115200, 230400, 250000)))
     reply_timeout_s: float = field(default=2.0, metadata=limits(0.05, 60.0))
 
 

@@ -257,16 +257,21 @@ def simulated_scan(
     config: ScannerConfig, outdir: Path, *, resume: Path | None = None, confirm_reset: bool = False,
     progress: bool | None = None,
 ) -> dict[str, Any]:
-    """A scan of a built-in object (or mesh file) on the simulated rig, at virtual time."""
+    """A scan of a built-in object (or mesh file) on the simulated rig, at virtual time.
+
+    The simulated board speaks ``[board] dialect`` (horus-fw, or ``fabscan``), unless ``--port``
+    names a ``sim://`` URL.
+    """
     from lasersurf.simulators.rig_session import simulated_scanner
     from lasersurf.simulators.simrig import ciclop, ciclop_small
 
     sim = config.simulation
     rig = ciclop() if sim.preset == "ciclop" else ciclop_small()
+    dialect = "fabscan" if config.board.dialect == "fabscan" else "horus"  # auto: horus-fw
     scanner = simulated_scanner(
         rig=rig, shape=sim.object, object_size=sim.object_size_mm, seed=sim.seed, noise=sim.noise == "default",
-        connect=resume is None, url=simulated_board_url(config.board.port),
-    )
+        connect=resume is None, url=simulated_board_url(config.board.port), dialect=dialect,
+    )  # the rig first: an object or board that cannot be made leaves no output folder
     truth_dir = outdir / "ground_truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
     truth = scanner.renderer.object_mesh(0.0)
@@ -278,7 +283,7 @@ def simulated_scan(
     finally:
         scanner.close()
     part["simulated"] = {"preset": sim.preset, "object": sim.object, "object_size_mm": sim.object_size_mm,
-                         "noise": sim.noise, "seed": sim.seed}
+                         "noise": sim.noise, "seed": sim.seed, "board": scanner.dialect}
     return finish(recon, outdir, config, scan=part, truth=truth)
 
 
@@ -288,6 +293,7 @@ def real_scan(
 ) -> dict[str, Any]:
     """A scan with the board and camera of the configuration and a calibrated rig model."""
     with open_rig(config, connect=resume is None) as devices:
+        outdir.mkdir(parents=True, exist_ok=True)  # only once the rig works
         part, recon = _scan(config, outdir, devices.board, devices.camera, devices.clock, rig.to_dict(), resume=resume,
                             confirm_reset=confirm_reset, progress=progress, rig=rig)
     return finish(recon, outdir, config, scan=part)

@@ -28,7 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_config_options(parser)
     parser.add_argument("--simulate", action="store_true", help="use the simulated rig (mock board, ray-cast camera)")
-    parser.add_argument("--port", metavar="URL", help="board serial port or pyserial URL (real rig)")
+    parser.add_argument("--port", metavar="URL", help="board serial port or pyserial URL (real rig; /dev/ttyUSB0, "
+                        "/dev/ttyACM0, ...), or a sim:// URL with --simulate")
+    parser.add_argument("--board", choices=("horus", "fabscan", "auto"),
+                        help="the board's firmware: horus-fw 0.2 (default), FabScan, or auto: whichever answers; "
+                             "with --simulate, the mock to scan with")
+    parser.add_argument("--baud", type=int, metavar="RATE",
+                        help="the board's baud rate (default: the firmware's, 115200 horus-fw, 19200 its Bluetooth "
+                             "build, 57600 FabScan)")
     parser.add_argument("--camera", metavar="INDEX|PATH|URL", help="camera (real rig)")
     parser.add_argument("--calibration", type=Path, metavar="FILE", help="rig model TOML (required for a real rig)")
     parser.add_argument("--resume", type=Path, metavar="SESSION", help="continue an interrupted scan's session")
@@ -47,8 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    config = config.override("board", port=args.port).override("camera", device=args.camera)
-    args.output.mkdir(parents=True, exist_ok=True)
+    config = config.override("board", port=args.port, dialect=args.board, baudrate=args.baud)
+    config = config.override("camera", device=args.camera)
     if args.simulate:
         config = config.override(
             "simulation", object=args.object, object_size_mm=args.object_size, noise=args.noise, seed=args.seed,

@@ -550,3 +550,21 @@ def test_real_board_handshake_move_and_lasers(request: pytest.FixtureRequest) ->
         assert board.angle_deg == 0.0
         if board.dialect == "horus":
             assert board.version == "0.2" and 0 <= board.light_sensor() <= 1023
+
+
+def test_commands_from_two_threads_run_one_at_a_time() -> None:
+    # a second thread asking for the status while a move waits for its ok gets its turn after the move
+    import threading
+
+    duration = move_time(90, 180, 180)
+    with connected([(b"G1X90\n", OK, duration), (b"?", status("Run", 1.0)), (b"?", status("Idle", 90.0)),
+                    (b"?", status("Idle", 90.0))], poll_interval=5.0) as board:
+        board.connect()
+        seen = []
+        mover = threading.Thread(target=board.move_to, args=(90,))
+        mover.start()
+        while board.port.done <= len(CONNECT):  # until the mover has sent G1X90 (it holds the lock then)
+            pass
+        seen.append(board.status())  # waits for the move: its ? would otherwise take the move's replies
+        mover.join()
+        assert seen == [BoardStatus(state="Idle", position_deg=90.0)]

@@ -20,7 +20,7 @@ def test_shipped_configs_load(path: Path) -> None:
 
 def test_defaults_without_a_file() -> None:
     config = load_config(None)
-    assert config.plan.step_count == 200 and config.fit.initial == (3, 6) and config.board.baudrate == 115200
+    assert config.plan.step_count == 200 and config.fit.initial == (3, 6) and config.board.baudrate is None and config.board.dialect == "horus"  # None: the dialect's rate
 
 
 @pytest.mark.parametrize(

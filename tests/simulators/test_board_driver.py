@@ -163,3 +163,25 @@ def test_disconnect_gives_its_error_and_the_firmware_timer_switches_lasers_off(
     firmware = board.port.firmware
     assert firmware.table_state().lasers_on == {1}
     assert firmware.table_state(clock.now() + 255).lasers_on == frozenset()
+
+
+def test_a_full_turn_at_30_deg_per_s_is_no_timeout_on_the_faithful_mock() -> None:
+    # horus-fw answers G1X360 only after the 12.2 s move: the deadline comes from the motion model
+    board, clock = session()
+    with board:
+        board.motor_on()
+        board.set_speed(30)
+        sent_at = clock.now()
+        board.move_to(360)
+        assert clock.now() - sent_at >= move_time(360, 30, 180)
+        assert board.port.firmware.table_state().angle_deg == 360.0
+
+
+def test_plain_grbl_answering_on_queue_works_too() -> None:
+    board, clock = session(sync_lines=False)  # the ok comes as soon as the move is queued
+    with board:
+        board.motor_on()
+        sent_at = clock.now()
+        board.move_to(180)
+        assert clock.now() - sent_at >= move_time(180, 180, 180)
+        assert board.port.firmware.table_state().angle_deg == 180.0
