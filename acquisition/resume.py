@@ -25,6 +25,7 @@ own protocol (:meth:`~lasersurf.acquisition.board.Board.probe`, ``connect``, ``z
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -134,7 +135,7 @@ def reestablish_origin(board: Board, probe: BoardProbe, candidates: Sequence[flo
 def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clock,
                 consumers: Sequence[Consumer] = (), confirm_reset: bool = False, progress: bool | None = None,
                 queue_size: int = 16, record_queue: int = 8, wall_time: Callable[[], float] = time.time,
-                compression: int = PNG_COMPRESSION) -> ScanResult:
+                compression: int = PNG_COMPRESSION, stop: threading.Event | None = None) -> ScanResult:
     """Continue an interrupted scan in its session directory.
 
     Parameters
@@ -151,7 +152,7 @@ def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clo
         Processing consumers: they first receive the recorded part of the session.
     confirm_reset : bool
         The table was put back at the origin by hand (required when the board lost its position).
-    progress, queue_size, record_queue, wall_time, compression
+    progress, queue_size, record_queue, wall_time, compression, stop
         As for :class:`~lasersurf.acquisition.runner.ScanRunner`.
 
     Raises
@@ -179,7 +180,7 @@ def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clo
     recorder = SessionRecorder(reader.directory, append=True, compression=compression)
     runner = ScanRunner(plan, board=board, camera=camera, clock=clock, recorder=recorder, consumers=consumers,
                         queue_size=queue_size, record_queue=record_queue, progress=progress,
-                        uid=reader.start.uid, wall_time=wall_time, compression=compression)
+                        uid=reader.start.uid, wall_time=wall_time, compression=compression, stop=stop)
     kept = [e for e in reader.events if e.step < first]
     return runner.resume(reader.start, (reader.load(e) for e in kept), from_step=first, next_seq=len(kept) + 1,
                          board=info, reason=previous)

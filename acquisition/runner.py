@@ -15,7 +15,9 @@ documents, the scan goes on).
 Ctrl-C (or a :class:`TerminatedError`), an exception or a board fault: every laser off and the
 motor off (closing the board, which resets it first, if a command fails), then a ``stop``
 document with ``exit_status`` ``abort`` or ``fail`` and the reason; the error is then raised
-(:class:`ScanError`, or the ``KeyboardInterrupt`` itself).
+(:class:`ScanError`, or the ``KeyboardInterrupt`` itself). A stop requested from another thread
+(the ``stop`` event, as a user interface sets it) ends the scan the same way after the current
+capture, with ``exit_status`` ``abort`` and the reason :data:`STOP_REASON`, and returns the result.
 """
 
 from __future__ import annotations
@@ -52,6 +54,12 @@ from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.acquisition.session import PNG_COMPRESSION, RecorderError, encode_frame, frame_name
 
 log = logging.getLogger(__name__)
+
+STOP_REASON = "stopped on request"
+
+
+class _StopRequested(Exception):
+    """The ``stop`` event was set: end the scan after the current capture."""
 
 
 class TerminatedError(KeyboardInterrupt):
@@ -273,6 +281,9 @@ class ScanRunner:
         Wall-clock time for the documents (Unix seconds).
     compression : int
         PNG zlib level of the frames.
+    stop : threading.Event, optional
+        Set it (from any thread) to end the scan after the current capture: lasers and motor
+        off, a stop document with ``exit_status`` ``abort``, the result returned.
     """
 
     def __init__(self, plan: ScanPlan, *, board: Board, camera: Camera, clock: Clock,
@@ -281,7 +292,7 @@ class ScanRunner:
                  calibration: Mapping[str, Any] | None = None, processing: Mapping[str, Any] | None = None,
                  progress: bool | None = None,
                  uid: str | None = None, wall_time: Callable[[], float] = time.time,
-                 compression: int = PNG_COMPRESSION) -> None:
+                 compression: int = PNG_COMPRESSION, stop: threading.Event | None = None) -> None:
         self.plan = plan
         self.board = board
         self.camera = camera
@@ -297,6 +308,7 @@ class ScanRunner:
         self.uid = uid or uuid.uuid4().hex
         self.wall_time = wall_time
         self.compression = compression
+        self.stop = stop
         self.steps_per_rev = int(getattr(board, "steps_per_rev", STEPS_PER_REV))
         self.lasers = tuple(getattr(board, "lasers", LASERS))
         self._lasers_on: set[int] = set()
@@ -374,6 +386,8 @@ class ScanRunner:
         except KeyboardInterrupt as exc:
             reason = str(exc) if isinstance(exc, TerminatedError) else "interrupted (Ctrl-C)"
             status, failure = "abort", exc
+        except _StopRequested:
+            status, reason = "abort", STOP_REASON
         except Exception as exc:
             status, failure = "fail", exc
             reason = f"{type(exc).__name__}: {exc}"
@@ -400,6 +414,7 @@ class ScanRunner:
         self._set_lasers(0, force=True)
         for step in range(from_step, plan.step_count):
             pipeline.check()
+            self._check_stop()
             commanded = plan.angle(step)
             board.move_to(commanded)
             angle = table_position(commanded, self.steps_per_rev)
@@ -407,6 +422,7 @@ class ScanRunner:
             camera.flush()
             for laser in plan.captures:
                 pipeline.check()
+                self._check_stop()
                 if self._set_lasers(laser):
                     camera.flush()
                     for _ in range(plan.discard_frames):
@@ -418,6 +434,10 @@ class ScanRunner:
             self._set_lasers(0)
             bar.update(1)
         board.motor_off()
+
+    def _check_stop(self) -> None:
+        if self.stop is not None and self.stop.is_set():
+            raise _StopRequested
 
     def _set_lasers(self, laser: int, *, force: bool = False) -> bool:
         """Make ``laser`` (0: none) the only laser on; returns whether anything changed."""

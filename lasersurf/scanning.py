@@ -7,8 +7,9 @@ replay of a recording gives exactly the live result.
 from __future__ import annotations
 
 import logging
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -152,13 +153,17 @@ def recorded_config(reader: SessionReader) -> ScannerConfig:
 
 
 def replay_session(
-    reader: SessionReader, outdir: Path, config: ScannerConfig, *, rig: RigModel | None = None
+    reader: SessionReader, outdir: Path, config: ScannerConfig, *, rig: RigModel | None = None,
+    consumers: Sequence[Any] = (),
 ) -> dict[str, Any]:
-    """Reprocess a recording (possibly with a new calibration ``rig`` or other options)."""
+    """Reprocess a recording (possibly with a new calibration ``rig`` or other options).
+
+    ``consumers`` get the replayed documents too (a live view).
+    """
     session = reader.directory
     recon = Reconstruction(reconstruction_config(config), rig)
     t0 = time.perf_counter()
-    stop = replay(reader, [recon])
+    stop = replay(reader, [recon, *consumers])
     scan = {
         "session": str(session),
         "exit_status": stop.exit_status if stop is not None else "interrupted",
@@ -233,6 +238,9 @@ def _run(execute: Callable[[], ScanResult], session: Path) -> dict[str, Any]:
         if isinstance(exc, TerminatedError):
             raise ScanFailedError(f"scan stopped: {exc}; the recording is kept in {session}", session=session) from None
         raise ScanInterruptedError(f"the recording is kept in {session}", session=session) from None
+    if result.stop.exit_status != "success":  # a stop requested through the runner's stop event
+        raise ScanFailedError(f"scan {result.stop.exit_status}: {result.stop.reason}; the recording is kept in {session}",
+                              session=session)
     part = scan_part(result, time.perf_counter() - t0)
     part["session"] = str(session)
     for line in result.processing_errors:
@@ -262,28 +270,65 @@ def simulated_scan(
     The simulated board speaks ``[board] dialect`` (horus-fw, or ``fabscan``), unless ``--port``
     names a ``sim://`` URL.
     """
+    # the rig first: an object or board that cannot be made leaves no output folder
+    scanner = open_simulated_scanner(config, connect=resume is None)
+    try:
+        return scan_rig(config, outdir, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
+                        rig_dict=scanner.rig_dict(), simulated=scanner, resume=resume, confirm_reset=confirm_reset,
+                        progress=progress)
+    finally:
+        scanner.close()
+
+
+def open_simulated_scanner(config: ScannerConfig, *, connect: bool = True) -> Any:
+    """The simulated scanner of ``config``'s ``[simulation]`` table and ``[board] dialect`` (a
+    :class:`SimulatedScanner`)."""
     from lasersurf.simulators.rig_session import simulated_scanner
     from lasersurf.simulators.simrig import ciclop, ciclop_small
 
     sim = config.simulation
     rig = ciclop() if sim.preset == "ciclop" else ciclop_small()
     dialect = "fabscan" if config.board.dialect == "fabscan" else "horus"  # auto: horus-fw
-    scanner = simulated_scanner(
+    return simulated_scanner(
         rig=rig, shape=sim.object, object_size=sim.object_size_mm, seed=sim.seed, noise=sim.noise == "default",
-        connect=resume is None, url=simulated_board_url(config.board.port), dialect=dialect,
-    )  # the rig first: an object or board that cannot be made leaves no output folder
-    truth_dir = outdir / "ground_truth"
-    truth_dir.mkdir(parents=True, exist_ok=True)
-    truth = scanner.renderer.object_mesh(0.0)
-    o3d.io.write_triangle_mesh(str(truth_dir / "object.ply"), truth)
-    scanner.sim.rig.to_toml(truth_dir / "rig.toml")
-    try:
-        part, recon = _scan(config, outdir, scanner.board, scanner.camera, scanner.clock, scanner.rig_dict(),
-                            resume=resume, confirm_reset=confirm_reset, progress=progress)
-    finally:
-        scanner.close()
-    part["simulated"] = {"preset": sim.preset, "object": sim.object, "object_size_mm": sim.object_size_mm,
-                         "noise": sim.noise, "seed": sim.seed, "board": scanner.dialect}
+        connect=connect, url=simulated_board_url(config.board.port), dialect=dialect,
+    )
+
+
+def scan_rig(
+    config: ScannerConfig, outdir: Path, *, board: Any, camera: Any, clock: Any, rig_dict: dict[str, Any],
+    rig: RigModel | None = None, simulated: Any = None, resume: Path | None = None, confirm_reset: bool = False,
+    progress: bool | None = None, stop: threading.Event | None = None, consumers: Sequence[Any] = (),
+) -> dict[str, Any]:
+    """Scan with an opened board and camera, then reconstruct and fit (what ``scan`` and ``serve`` run).
+
+    Parameters
+    ----------
+    rig_dict : mapping
+        The rig model recorded in the start document.
+    rig : RigModel, optional
+        The calibration to process with (default: ``rig_dict``).
+    simulated : SimulatedScanner, optional
+        The simulated scanner ``board`` and ``camera`` belong to: its true object and rig go to
+        ``outdir/ground_truth`` and the accuracy against them into the report.
+    stop : threading.Event, optional
+        Set it to end the scan after the current capture (:class:`ScanFailedError`, session kept).
+    consumers : sequence of callables
+        Further processing consumers of the scan's documents (a live view).
+    """
+    truth = None
+    if simulated is not None:
+        truth_dir = outdir / "ground_truth"
+        truth_dir.mkdir(parents=True, exist_ok=True)
+        truth = simulated.renderer.object_mesh(0.0)
+        o3d.io.write_triangle_mesh(str(truth_dir / "object.ply"), truth)
+        simulated.sim.rig.to_toml(truth_dir / "rig.toml")
+    part, recon = _scan(config, outdir, board, camera, clock, rig_dict, resume=resume, confirm_reset=confirm_reset,
+                        progress=progress, rig=rig, stop=stop, consumers=consumers)
+    if simulated is not None:
+        sim = config.simulation
+        part["simulated"] = {"preset": sim.preset, "object": sim.object, "object_size_mm": sim.object_size_mm,
+                             "noise": sim.noise, "seed": sim.seed, "board": simulated.dialect}
     return finish(recon, outdir, config, scan=part, truth=truth)
 
 
@@ -302,16 +347,18 @@ def real_scan(
 def _scan(
     config: ScannerConfig, outdir: Path, board: Any, camera: Any, clock: Any, rig_dict: dict[str, Any], *,
     resume: Path | None, confirm_reset: bool, progress: bool | None, rig: RigModel | None = None,
+    stop: threading.Event | None = None, consumers: Sequence[Any] = (),
 ) -> tuple[dict[str, Any], Reconstruction]:
     recon = Reconstruction(reconstruction_config(config), rig)
     if resume is not None:
         session = Path(resume)
-        part = _run(lambda: resume_scan(session, board=board, camera=camera, clock=clock, consumers=[recon],
-                                        confirm_reset=confirm_reset, progress=progress), session)
+        part = _run(lambda: resume_scan(session, board=board, camera=camera, clock=clock, consumers=[recon, *consumers],
+                                        confirm_reset=confirm_reset, progress=progress, stop=stop), session)
     else:
         session = outdir / "session"
         runner = ScanRunner(config.plan, board=board, camera=camera, clock=clock, recorder=SessionRecorder(session),
-                            consumers=[recon], rig=rig_dict, processing=config.processing_dict(), progress=progress)
+                            consumers=[recon, *consumers], rig=rig_dict, processing=config.processing_dict(),
+                            progress=progress, stop=stop)
         part = _run(runner.run, session)
     if part["processing_errors"]:
         recon = Reconstruction(reconstruction_config(config), rig)

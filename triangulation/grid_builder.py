@@ -240,6 +240,22 @@ class GridBuilder:
         return det
 
     # ------------------------------------------------------------------ results
+    def capture_points(self, laser: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """The points one capture added (as :meth:`cloud` will hold them), for a live view.
+
+        Returns
+        -------
+        points : (N, 3) float
+            Object frame, mm, by increasing image row.
+        colours : (N, 3) uint8
+            RGB from the step's background frame.
+        """
+        prof = self._profiles.get(laser, {}).get(int(step))
+        if prof is None:
+            raise GridBuildError(f"laser {laser}, step {step}: no such capture")
+        ok = np.isfinite(prof.points[:, 2])
+        return prof.points[ok], prof.colours[ok]
+
     @property
     def lasers(self) -> tuple[int, ...]:
         """Lasers that have at least one capture, increasing."""

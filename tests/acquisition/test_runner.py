@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError
 from lasersurf.acquisition.documents import Document, Event, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
-from lasersurf.acquisition.runner import BackgroundConsumer, ScanError, ScanRunner
+from lasersurf.acquisition.runner import STOP_REASON, BackgroundConsumer, ScanError, ScanRunner
 from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder, replay
 from lasersurf.simulators.firmware import LASER_AUTO_OFF, Faults
 from lasersurf.simulators.renderer import Renderer
@@ -222,6 +223,38 @@ def test_ctrl_c_aborts_with_lasers_and_motor_off(renderer: Renderer, tmp_path: P
     assert reader.stop is not None and reader.stop.exit_status == "abort"
     assert "Ctrl-C" in reader.stop.reason and reader.stop.shutdown == []
     assert len(reader.events) == reader.stop.events == 4  # reads: bg, discard, l1, discard, l2, bg(step 1), ...
+    state = scanner.firmware.table_state()
+    assert state.lasers_on == frozenset() and not state.motor_enabled
+
+
+class StoppingCamera(InterruptingCamera):
+    """Sets the runner's stop event (as another thread would) on its ``after``-th read."""
+
+    def __init__(self, camera, *, after: int, stop: threading.Event) -> None:
+        super().__init__(camera, after=after)
+        self.stop_event = stop
+
+    def read(self) -> Frame:
+        self.reads += 1
+        if self.reads == self.after:
+            self.stop_event.set()
+        return self.camera.read()
+
+
+def test_stop_request_ends_the_scan_after_the_capture_with_lasers_and_motor_off(renderer: Renderer,
+                                                                                tmp_path: Path) -> None:
+    scanner = simulated_scanner(renderer=renderer)
+    stop = threading.Event()
+    camera = StoppingCamera(scanner.camera, after=7, stop=stop)
+    runner = ScanRunner(PLAN, board=scanner.board, camera=camera, clock=scanner.clock,
+                        recorder=SessionRecorder(tmp_path / "s"), stop=stop)
+    result = runner.run()  # returned, not raised: the user asked for it
+    assert result.stop.exit_status == "abort" and result.stop.reason == STOP_REASON
+    reader = SessionReader(tmp_path / "s")
+    assert reader.stop == result.stop and not reader.complete
+    # reads: bg, discard, l1, discard, l2 (step 0), bg, discard (step 1): the 7th read is a discard
+    # before laser 1 of step 1, whose capture is the last one taken
+    assert len(reader.events) == result.stop.events == 5
     state = scanner.firmware.table_state()
     assert state.lasers_on == frozenset() and not state.motor_enabled
 

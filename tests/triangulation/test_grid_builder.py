@@ -54,6 +54,20 @@ def test_noise_free_sphere_with_the_true_rig(noise_free) -> None:
     assert rms <= 0.02, rms
 
 
+def test_capture_points_are_the_clouds_points_of_each_capture(noise_free) -> None:
+    sim, renderer = noise_free
+    builder = scan(renderer, sim.rig, 6, seed=None)
+    parts = [builder.capture_points(k, step) for k in (1, 2) for step in range(6)]
+    live = np.concatenate([p for p, _ in parts])
+    live_colours = np.concatenate([c for _, c in parts])
+    pts, cols, _ = builder.cloud()
+    assert len(live) == len(pts) > 1000
+    assert np.all(np.isfinite(live)) and live_colours.dtype == np.uint8
+    assert sorted(map(tuple, np.column_stack([live, live_colours]))) == sorted(map(tuple, np.column_stack([pts, cols])))
+    with pytest.raises(GridBuildError, match="laser 1, step 6: no such capture"):
+        builder.capture_points(1, 6)
+
+
 def test_ground_truth_pixels_triangulate_onto_the_true_points(noise_free) -> None:
     sim, renderer = noise_free
     truth = renderer.lit_points(40.0, 1)
