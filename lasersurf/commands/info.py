@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from lasersurf.acquisition.session import SessionReader
+from lasersurf.session_info import info_lines
 
 EPILOG = """examples:
   lasersurf info out/scan/session
@@ -26,28 +27,6 @@ def run(args: argparse.Namespace) -> int:
     reader = SessionReader(args.session)
     if args.verify:
         reader.verify()
-    start, plan = reader.start, reader.plan
-    done = reader.completed_steps()
-    lines = [
-        f"session {reader.directory}",
-        f"  scan {start.uid}, format {start.format_version}, recorded by {start.software.get('name', '?')} "
-        f"{start.software.get('version', '?')}",
-        f"  plan: {plan.step_count} steps of {plan.step_angle:.4g} deg from {plan.start_deg:g} deg, "
-        f"lasers {', '.join(map(str, plan.lasers)) or 'none'}, background {'on' if plan.background else 'off'}",
-        f"  board: {start.board.get('name', start.board.get('port', '?'))}; camera: "
-        f"{start.camera.get('width', '?')} x {start.camera.get('height', '?')}",
-        f"  rig model: {'recorded' if start.rig else 'none (replay needs --calibration)'}",
-        f"  {len(reader.events)} captures, {len(done)} of {plan.step_count} steps complete"
-        + (f", {len(reader.resumes)} resume(s)" if reader.resumes else "")
-        + (", frames verified" if args.verify else ""),
-    ]
-    if reader.torn_bytes:
-        lines.append(f"  a torn last line ({reader.torn_bytes} bytes) was ignored")
-    if reader.complete:
-        lines.append(f"  complete: stop {reader.stop.exit_status}")
-    else:
-        status = f"stopped: {reader.stop.exit_status} ({reader.stop.reason})" if reader.stop else "interrupted (no stop)"
-        lines.append(f"  incomplete, {status}; first incomplete step {reader.first_incomplete_step()}")
-        lines.append(f"  continue it with: lasersurf scan ... --resume {reader.directory} -o OUTDIR")
+    lines = info_lines(reader, verified=args.verify)
     print("\n".join(lines))
     return 0
