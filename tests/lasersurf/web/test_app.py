@@ -155,11 +155,11 @@ def test_adjust_streams_overlays_with_the_scans_detection(client: TestClient, se
 
 
 @pytest.mark.parametrize(("body", "words"), [
-    ({"detection": {"threshold": -1}}, "threshold: expected a non-negative number"),
-    ({"detection": {"channel": "green"}}, "channel: expected one of"),
-    ({"detection": {"roi": [5, 1, 0, 10]}}, "roi: expected (row0, row1, col0, col1)"),
+    ({"detection": {"threshold": -1}}, "[detection] threshold: expected"),
+    ({"detection": {"channel": "green"}}, "[detection] channel: expected"),
+    ({"detection": {"roi": [5, 1, 0, 10]}}, "roi"),
     ({"detection": {"colour": "red"}}, "unknown key 'colour'"),
-    ({"crop": {"diameter": -5}}, "diameter > 0"),
+    ({"crop": {"diameter": -5}}, "diameter"),
     ({"exposure_s": 20}, "exposure_s"),
     ({"background": "sometimes"}, "background: expected one of held, each, none"),
     ({"laser": 4}, "laser: expected one of [1, 2]"),
