@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from lasersurf.acquisition.documents import Document, Event, Start, Stop
+from lasersurf.acquisition.board import STEPS_PER_REV
+from lasersurf.acquisition.documents import DocumentRouter, Event, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
 from lasersurf.triangulation.rig import RigModel
@@ -27,7 +28,7 @@ def pack_points(points: np.ndarray, colours: np.ndarray) -> bytes:
     return np.ascontiguousarray(points, dtype="<f4").tobytes() + np.ascontiguousarray(colours, dtype=np.uint8).tobytes()
 
 
-class LiveCloud:
+class LiveCloud(DocumentRouter):
     """Consumer publishing each capture's points and the scan's progress.
 
     Parameters
@@ -58,31 +59,32 @@ class LiveCloud:
         self._parts: list[tuple[dict[str, Any], bytes]] = []
         self._lock = threading.Lock()
 
-    def __call__(self, doc: Document) -> None:
-        if isinstance(doc, Start):
-            rig = self.rig if self.rig is not None else (RigModel.from_dict(doc.rig) if doc.rig else None)
-            plan = ScanPlan.from_dict(doc.plan)
-            self.steps = plan.step_count
-            self.captures = plan.step_count * len(plan.captures)
-            self.builder = GridBuilder(rig, self.config) if rig is not None else None
-            self._send({"type": "progress", "phase": "capturing"}, b"")
-        elif isinstance(doc, Event):
-            self.events += 1
-            if self.builder is not None:
-                self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)  # laser 0: the step's background
-            if self.builder is None or doc.laser == 0:
-                self._send({"type": "progress", "phase": "capturing", "step": doc.step}, b"")
-                return
-            points, colours = self.builder.capture_points(doc.laser, doc.step)
-            self.points += len(points)
-            header = {"type": "points", "phase": "capturing", "laser": doc.laser, "step": doc.step,
-                      "count": len(points)}
-            payload = pack_points(points, colours)
-            with self._lock:
-                self._parts.append((header, payload))
-            self._send(header, payload)
-        elif isinstance(doc, Stop):
-            self._send({"type": "progress", "phase": "processing", "exit_status": doc.exit_status}, b"")
+    def start(self, doc: Start) -> None:
+        rig = self.rig if self.rig is not None else (RigModel.from_dict(doc.rig) if doc.rig else None)
+        plan = ScanPlan.from_dict(doc.plan)
+        self.steps = plan.step_count
+        self.captures = plan.step_count * len(plan.captures)
+        steps_per_rev = int(doc.board.get("steps_per_rev", STEPS_PER_REV))  # as the scan's Reconstruction
+        self.builder = GridBuilder(rig, self.config, steps_per_rev=steps_per_rev) if rig is not None else None
+        self._send({"type": "progress", "phase": "capturing"}, b"")
+
+    def event(self, doc: Event) -> None:
+        self.events += 1
+        if self.builder is not None:
+            self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)  # laser 0: the step's background
+        if self.builder is None or doc.laser == 0:
+            self._send({"type": "progress", "phase": "capturing", "step": doc.step}, b"")
+            return
+        points, colours = self.builder.capture_points(doc.laser, doc.step)
+        self.points += len(points)
+        header = {"type": "points", "phase": "capturing", "laser": doc.laser, "step": doc.step, "count": len(points)}
+        payload = pack_points(points, colours)
+        with self._lock:
+            self._parts.append((header, payload))
+        self._send(header, payload)
+
+    def stop(self, doc: Stop) -> None:
+        self._send({"type": "progress", "phase": "processing", "exit_status": doc.exit_status}, b"")
 
     def _send(self, header: dict[str, Any], payload: bytes) -> None:
         header = {**header, "job": self.job, "events": self.events, "captures": self.captures, "steps": self.steps,
