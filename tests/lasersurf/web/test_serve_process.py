@@ -65,7 +65,9 @@ def sensor(path: str) -> int:
 
 @pytest.fixture
 def board():
-    proc = lasersurf("sim-board", "--pty")
+    # no reset when a program opens the port (a link without DTR reset): this test's own opening of
+    # the port after the server exited must not switch the lasers off itself
+    proc = lasersurf("sim-board", "--pty", "--no-autoreset")
     try:
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/"), stop(proc)
