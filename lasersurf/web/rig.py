@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from lasersurf.acquisition.board import LASERS, BoardError, open_board
+from lasersurf.acquisition.board import LASERS, BoardError
 from lasersurf.acquisition.camera import CameraSettings, OpenCVCamera
-from lasersurf.acquisition.clock import SystemClock
-from lasersurf.config import ConfigError, ScannerConfig
+from lasersurf.config import ScannerConfig
+from lasersurf.devices import open_rig
 from lasersurf.scanning import open_simulated_scanner
 from lasersurf.triangulation.rig import RigModel
 
@@ -74,11 +74,14 @@ class LiveRig:
         ``device -> opened camera``, for choosing another camera (real rigs only).
     wall : callable
         Monotonic seconds for re-sending the laser state (injected for tests).
+    closer : callable, optional
+        Closes what opened the devices (``open_rig``'s block); default: close camera and board.
     """
 
     def __init__(self, *, board: Any, camera: Any, clock: Any, rig: RigModel | None = None, simulated: Any = None,
                  discard_frames: int = 1, camera_factory: Callable[[str], Any] | None = None,
-                 camera_name: str = "", wall: Callable[[], float] = time.monotonic) -> None:
+                 camera_name: str = "", wall: Callable[[], float] = time.monotonic,
+                 closer: Callable[[], None] | None = None) -> None:
         self.board = board
         self.camera = camera
         self.clock = clock
@@ -88,6 +91,7 @@ class LiveRig:
         self.camera_factory = camera_factory
         self.camera_name = camera_name or ("simulated" if simulated is not None else "?")
         self.wall = wall
+        self.closer = closer
         self.lasers_on: set[int] = set()
         self.motor = False
         self.busy: str | None = None
@@ -257,8 +261,14 @@ class LiveRig:
             self._closed = True
             for problem in self.safe():
                 log.error("closing the rig: %s", problem)
-            self.camera.close()
-            self.board.close()
+            self.camera.close()  # also one chosen on the Rig page
+            try:
+                if self.closer is not None:
+                    self.closer()  # open_rig's block: the board (lasers and motor off again), its camera
+                else:
+                    self.board.close()
+            except BoardError as exc:  # the link is gone: said, not raised (the server is shutting down)
+                log.error("closing the board: %s", exc)
 
 
 def open_live_rig(config: ScannerConfig, *, simulate: bool, rig: RigModel | None = None) -> LiveRig:
@@ -274,13 +284,13 @@ def open_live_rig(config: ScannerConfig, *, simulate: bool, rig: RigModel | None
         scanner = open_simulated_scanner(config)
         return LiveRig(board=scanner.board, camera=scanner.camera, clock=scanner.clock,
                        rig=RigModel.from_dict(scanner.rig_dict()), simulated=scanner, discard_frames=discard)
-    board_cfg, cam_cfg = config.board, config.camera
-    if board_cfg.port is None:
-        raise ConfigError("no board port: give --port (e.g. /dev/ttyUSB0) or [board] port in the configuration")
-    clock = SystemClock()
+    cam_cfg = config.camera
+    stack = contextlib.ExitStack()
+    devices = stack.enter_context(open_rig(config))  # as lasersurf scan opens them; closed by LiveRig.close
 
-    def open_camera(device: str) -> OpenCVCamera:
-        camera = OpenCVCamera(device, clock=clock, stale_frames=cam_cfg.stale_frames, rotation=cam_cfg.rotation)
+    def open_camera(device: str) -> OpenCVCamera:  # another camera chosen on the Rig page, set up the same way
+        camera = OpenCVCamera(device, clock=devices.clock, stale_frames=cam_cfg.stale_frames,
+                              rotation=cam_cfg.rotation)
         camera.open()
         try:
             camera.configure(CameraSettings(width=cam_cfg.width, height=cam_cfg.height, exposure=cam_cfg.exposure_s))
@@ -289,11 +299,5 @@ def open_live_rig(config: ScannerConfig, *, simulate: bool, rig: RigModel | None
             raise
         return camera
 
-    camera = open_camera(cam_cfg.device)
-    try:
-        board = open_board(board_cfg.port, baudrate=board_cfg.baudrate, timeout=board_cfg.reply_timeout_s, clock=clock)
-    except BaseException:
-        camera.close()
-        raise
-    return LiveRig(board=board, camera=camera, clock=clock, rig=rig, discard_frames=discard,
-                   camera_factory=open_camera, camera_name=cam_cfg.device)
+    return LiveRig(board=devices.board, camera=devices.camera, clock=devices.clock, rig=rig, discard_frames=discard,
+                   camera_factory=open_camera, camera_name=cam_cfg.device, closer=stack.close)
