@@ -139,6 +139,6 @@ def test_serve_errors_are_one_line(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "lasersurf", "serve", "--board", "/dev/nonexistent-tty",
                            "--camera", str(tmp_path / "none%03d.png"), "--port", "0", "--data", str(tmp_path)],
                           capture_output=True, text=True, timeout=120)
-    # (OpenCV's ffmpeg prints a line of its own before ours: the camera opening's, as for lasersurf scan)
-    assert done.returncode == 2
-    assert done.stderr.strip().splitlines()[-1].startswith("lasersurf serve: error: camera")
+    assert done.returncode == 2  # the board is opened first (lasersurf.devices.open_rig), and it is not there
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()]
+    assert done.stderr.startswith("lasersurf serve: error: board port '/dev/nonexistent-tty' does not exist")
