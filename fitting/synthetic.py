@@ -14,8 +14,8 @@ Common keyword options:
     missing samples cluster like real occlusions rather than salt): exactly
     ``round(holes * rows * cols)`` samples.
 ``rng``
-    Seed or :class:`numpy.random.Generator`; ``None`` means seed 0, so results are always
-    reproducible. Noise is drawn before holes.
+    ``int | numpy.random.Generator | None``, as :func:`numpy.random.default_rng` takes it (None:
+    fresh entropy); the default, seed 0, makes results reproducible. Noise is drawn before holes.
 
 The ``*_distance`` functions give the closest-point distance of points to the exact shapes, for
 accuracy tests: exact for the sphere, cylinder and torus, Newton-refined on the profile curve for the
@@ -45,7 +45,7 @@ def sphere(
     poles: bool = False,
     noise: float = 0.0,
     holes: float = 0.0,
-    rng: RngLike = None,
+    rng: RngLike = 0,
 ) -> Grid:
     """The seed paper's synthetic sphere: ``rows`` heights x ``cols`` angles, periodic.
 
@@ -79,7 +79,7 @@ def cylinder(
     height: float = 80.0,
     noise: float = 0.0,
     holes: float = 0.0,
-    rng: RngLike = None,
+    rng: RngLike = 0,
 ) -> Grid:
     """The lateral surface of a cylinder around the z axis, ``z`` from 0 to ``height``; periodic."""
     _check_size(rows, cols)
@@ -104,7 +104,7 @@ def torus(
     tube_span: float = 300.0,
     noise: float = 0.0,
     holes: float = 0.0,
-    rng: RngLike = None,
+    rng: RngLike = 0,
 ) -> Grid:
     """Most of a torus around the z axis: periodic in angle, open in rows.
 
@@ -182,7 +182,7 @@ def vase(
     bump_amplitude: float = 2.0,
     noise: float = 0.0,
     holes: float = 0.0,
-    rng: RngLike = None,
+    rng: RngLike = 0,
 ) -> Grid:
     """A bumpy surface of revolution (see :func:`vase_profile`), ``z`` from 0 to ``height``; periodic.
 
@@ -216,7 +216,7 @@ def plane_wave(
     wavelength: float = 60.0,
     noise: float = 0.0,
     holes: float = 0.0,
-    rng: RngLike = None,
+    rng: RngLike = 0,
 ) -> Grid:
     """An open, wavy wall: ``y = amplitude sin(2 pi x / wavelength) cos(2 pi z / wavelength)``.
 
@@ -372,7 +372,7 @@ def _finish(
         raise GridError(f"noise must be a finite standard deviation >= 0, got {noise!r}")
     if not (0.0 <= holes < 1.0):
         raise GridError(f"holes must be a fraction in [0, 1), got {holes!r}")
-    gen = np.random.default_rng(0 if rng is None else rng)
+    gen = np.random.default_rng(rng)
     rows, cols = points.shape[:2]
     points = np.array(points, dtype=np.float64)
     if noise > 0:

@@ -183,13 +183,6 @@ def turntable_views_from_session(session: Path) -> tuple[list[TurntableView], Pa
 # ---------------------------------------------------------------------------------------------- captures
 
 
-def simulated_held_views(sim: Any, spec: PatternSpec, views: int, *, seed: int) -> list[np.ndarray]:
-    """Frames of the pattern held in front of the simulated camera (nothing else in view)."""
-    from lasersurf.simulators.targets import held_views
-
-    return held_views(sim, spec.target(), views, rng=seed)
-
-
 def photo_views(pattern: str) -> tuple[list[np.ndarray], list[float], list[str]]:
     """Photos matching a glob (sorted by name): BGR frames, file times, names."""
     import glob
@@ -339,8 +332,10 @@ def _intrinsics(config: ScannerConfig, session: Path, options: CalibrateOptions,
         session = options.replay
     else:
         if sim is not None:
+            from lasersurf.simulators.targets import held_views
+
             log.info("rendering %d held views of the %s", options.views, spec.kind)
-            frames = simulated_held_views(sim, spec, options.views, seed=config.simulation.seed)
+            frames = held_views(sim, spec.target(), options.views, rng=config.simulation.seed)
             record_held_views(frames, session, camera={"type": "SimulatedCamera"}, calibration=_held(spec))
         elif options.frames is not None:
             frames, stamps, names = photo_views(options.frames)

@@ -32,18 +32,19 @@ class SimulatedCamera:
         Scene and simulated rig.
     board : TableSource
         The mock board (its ``clock`` is the camera's clock).
-    rng : numpy Generator
-        Sensor noise source.
+    rng : int, Generator or None
+        Seed or generator of the sensor noise (None: fresh entropy).
     blur_samples : int
         Renders averaged over an exposure during which the state changes (>= 2).
     """
 
-    def __init__(self, renderer: Renderer, board: TableSource, *, rng: np.random.Generator, blur_samples: int = 5) -> None:
+    def __init__(self, renderer: Renderer, board: TableSource, *, rng: int | np.random.Generator | None,
+                 blur_samples: int = 5) -> None:
         if blur_samples < 2:
             raise SimulatedCameraError(f"blur_samples: expected >= 2, got {blur_samples}")
         self.renderer = renderer
         self.board = board
-        self.rng = rng
+        self.rng = np.random.default_rng(rng)
         self.blur_samples = blur_samples
         cam = renderer.camera
         self._settings = CameraSettings(width=cam.width, height=cam.height, exposure=renderer.sim.params.exposure, gain=1.0)

@@ -432,15 +432,17 @@ class Renderer:
             img[ridx] += rcontrib
         return img.reshape(self._h, self._w, 3)
 
-    def expose(self, linear: np.ndarray, rng: np.random.Generator | None = None, *, exposure: float | None = None) -> np.ndarray:
+    def expose(self, linear: np.ndarray, rng: int | np.random.Generator | None = None, *,
+               exposure: float | None = None) -> np.ndarray:
         """Turn linear radiance into a camera frame: exposure scale, blur, noise, saturation.
 
         Parameters
         ----------
         linear : (H, W, 3) float32
             From :meth:`render_linear` (modified in place).
-        rng : numpy Generator, optional
-            Required when the rig has sensor noise.
+        rng : int or Generator, optional
+            Seed or generator of the sensor noise; required when the rig has sensor noise (a
+            simulated frame is always reproducible).
         exposure : float, optional
             Exposure time, s; brightness scales with it relative to ``SimParams.exposure``.
 
@@ -457,7 +459,8 @@ class Renderer:
             img = cv2.GaussianBlur(img, (0, 0), p.blur_sigma)
         if p.noise_sigma > 0:
             if rng is None:
-                raise RenderError("rng: the rig has sensor noise, so expose() needs a numpy Generator")
+                raise RenderError("rng: the rig has sensor noise, so expose() needs a seed or a numpy Generator")
+            rng = np.random.default_rng(rng)
             flat = img.reshape(-1)
             bank = self._bank()
             start = int(rng.integers(0, len(bank) - flat.size + 1))
@@ -478,7 +481,8 @@ class Renderer:
             self._noise_bank = bank
         return self._noise_bank
 
-    def render(self, angle_deg: float, lasers_on: Iterable[int] = (), rng: np.random.Generator | None = None) -> np.ndarray:
+    def render(self, angle_deg: float, lasers_on: Iterable[int] = (),
+               rng: int | np.random.Generator | None = None) -> np.ndarray:
         """One camera frame: (H, W, 3) uint8 BGR (see :meth:`render_linear` and :meth:`expose`)."""
         return self.expose(self.render_linear(angle_deg, lasers_on), rng)
 

@@ -258,12 +258,20 @@ class PlaneFit:
     points: int
 
 
-def fit_plane(points: np.ndarray, *, threshold: float = 0.5, iterations: int = 400, seed: int = 0) -> PlaneFit:
+def fit_plane(points: np.ndarray, *, threshold: float = 0.5, iterations: int = 400,
+              rng: int | np.random.Generator | None = 0) -> PlaneFit:
     """RANSAC (3-point planes, ``threshold`` mm) then an SVD fit on the inliers, repeated once.
 
     Parameters
     ----------
     points : (N, 3) float
+        mm.
+    threshold : float
+        Inlier distance, mm.
+    iterations : int
+        RANSAC samples.
+    rng : int, Generator or None
+        Seed or generator of the samples (default 0: the same points give the same plane).
 
     Returns
     -------
@@ -273,8 +281,8 @@ def fit_plane(points: np.ndarray, *, threshold: float = 0.5, iterations: int = 4
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 3:
         raise TooFewViewsError(f"plane fit: expected at least 3 points, got {len(p)}")
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(p), size=(iterations, 3))
+    gen = np.random.default_rng(rng)
+    idx = gen.integers(0, len(p), size=(iterations, 3))
     a, b, c = p[idx[:, 0]], p[idx[:, 1]], p[idx[:, 2]]
     n = np.cross(b - a, c - a)
     norm = np.linalg.norm(n, axis=1)
@@ -363,7 +371,7 @@ def _circle_axis(corners: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, n
 
 def calibrate_rig(camera: CameraModel, views: Sequence[TurntableView], pattern: Pattern, *,
                   detection: DetectionConfig | None = None, plane_threshold: float = 0.5, min_views: int = 3,
-                  seed: int = 0) -> RigCalibration:
+                  rng: int | np.random.Generator | None = 0) -> RigCalibration:
     """Laser planes and turntable pose from a pattern standing on the platform, turned through angles.
 
     Parameters
@@ -380,8 +388,8 @@ def calibrate_rig(camera: CameraModel, views: Sequence[TurntableView], pattern: 
         RANSAC inlier distance, mm.
     min_views : int
         Refuse fewer views with a found pattern.
-    seed : int
-        RANSAC seed.
+    rng : int, Generator or None
+        Seed or generator of the RANSAC plane fits (default 0: a recording gives the same rig).
 
     Returns
     -------
@@ -448,7 +456,7 @@ def calibrate_rig(camera: CameraModel, views: Sequence[TurntableView], pattern: 
     lasers, laser_report = [], {}
     for index in sorted(laser_points):
         pts = np.concatenate(laser_points[index])
-        fitres = fit_plane(pts, threshold=plane_threshold, seed=seed)
+        fitres = fit_plane(pts, threshold=plane_threshold, rng=rng)
         lasers.append(LaserPlane(index, tuple(fitres.normal.tolist()), fitres.d))
         laser_report[str(index)] = {"views": n_views_laser[index], "points": fitres.points, "inliers": fitres.inliers,
                                     "spread_mm": fitres.spread, "plane": [*fitres.normal.tolist(), fitres.d]}

@@ -140,26 +140,6 @@ class LineDetection:
         return len(self.rows)
 
 
-def channel_image(frame: np.ndarray, channel: str) -> np.ndarray:
-    """One channel of a BGR ``uint8`` frame (or a grey frame, returned as is).
-
-    Parameters
-    ----------
-    frame : (H, W, 3) or (H, W) uint8
-
-    Returns
-    -------
-    (H, W) float32
-    """
-    if frame.ndim == 2:
-        return frame.astype(np.float32)
-    if channel == "red":
-        return frame[:, :, 2].astype(np.float32)
-    if channel == "max":
-        return frame.max(axis=2).astype(np.float32)
-    return cv2.cvtColor(frame, cv2.COLOR_BGR2YCrCb)[:, :, 1].astype(np.float32)
-
-
 def _check_frames(frame: np.ndarray, background: np.ndarray | None) -> None:
     if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
         shape = getattr(frame, "shape", type(frame).__name__)
@@ -169,32 +149,6 @@ def _check_frames(frame: np.ndarray, background: np.ndarray | None) -> None:
     if background is not None and (not isinstance(background, np.ndarray) or background.shape != frame.shape or background.dtype != frame.dtype):
         shape = getattr(background, "shape", type(background).__name__)
         raise DetectionError(f"background: expected the frame's shape {frame.shape} and dtype uint8, got {shape}")
-
-
-def difference_image(frame: np.ndarray, background: np.ndarray | None, config: DetectionConfig,
-                     mask: np.ndarray | None = None) -> np.ndarray:
-    """Background-subtracted channel with the ROI and mask applied, negatives clipped to 0.
-
-    Returns
-    -------
-    (H, W) float32
-    """
-    _check_frames(frame, background)
-    img = channel_image(frame, config.channel)
-    if background is not None:
-        img -= channel_image(background, config.channel)
-        np.maximum(img, 0.0, out=img)
-    h, w = img.shape
-    if config.roi is not None:
-        r0, r1, c0, c1 = config.roi
-        keep = np.zeros((h, w), bool)
-        keep[max(r0, 0) : max(min(r1, h), 0), max(c0, 0) : max(min(c1, w), 0)] = True
-        img[~keep] = 0.0
-    if mask is not None:
-        if mask.shape != (h, w):
-            raise DetectionError(f"mask: expected shape {(h, w)}, got {mask.shape}")
-        img[~mask.astype(bool)] = 0.0
-    return img
 
 
 def otsu_threshold(diff: np.ndarray, *, zeros: int = 0) -> float:

@@ -231,6 +231,9 @@ def test_plane_fit_ignores_outliers() -> None:
     fit = fit_plane(pts)
     assert np.degrees(np.arccos(abs(fit.normal @ n))) < 0.01 and abs(abs(fit.d) - 120.0) < 0.01
     assert fit.inliers >= 360 and fit.spread < 0.03
+    # one rng convention: a seed or a Generator (the default seed 0 makes the fit reproducible)
+    again = fit_plane(pts, rng=np.random.default_rng(0))
+    assert np.array_equal(again.normal, fit.normal) and again.d == fit.d and fit_plane(pts, rng=5).inliers >= 360
     with pytest.raises(DegenerateViewsError):
         fit_plane(np.outer(np.arange(10.0), [1.0, 2.0, 3.0]))
 
