@@ -222,6 +222,15 @@ class Board(Protocol):
         """Switch every laser and the motor off and release the port."""
         ...
 
+    def __enter__(self) -> Any:
+        """Connect (unless connected); the board itself."""
+        ...
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        """Close (keeping the block's own error when the shutdown fails too)."""
+        ...
+
 
 def move_time(distance_deg: float, speed: float, acceleration: float) -> float:
     """Time of a rest-to-rest move with a trapezoidal speed profile.
@@ -800,7 +809,7 @@ class HorusBoard(LineBoard):
 
     def _read_settings(self) -> None:
         """``$$``: steps per degree ($100), maximum rate ($110) and acceleration ($120) of the X axis."""
-        self._board_acceleration: float | None = None
+        self._board_acceleration = None
         lines = self._command("$$", data_lines=200)
         values: dict[int, float] = {}
         for line in lines:
@@ -998,7 +1007,7 @@ def open_board(url: str, *, board: str = "horus", baudrate: int | None = None, t
         driver = drivers[board](port, clock=clock, reply_timeout=timeout, close_port=True, **options)
     else:
         driver = None
-        tried = []
+        tried: list[tuple[str, int]] = []
         for dialect in DIALECTS:
             rate = baudrate or DEFAULT_BAUDRATES[dialect]
             if any(rate == r for _, r in tried):

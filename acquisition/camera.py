@@ -265,8 +265,9 @@ class OpenCVCamera:
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
         if image.dtype != np.uint8:
             raise NoFrameError(f"camera {self.source!r}: expected 8-bit frames, got {image.dtype}")
-        if self.rotation:
-            image = cv2.rotate(image, ROTATIONS[self.rotation])
+        turn = ROTATIONS[self.rotation]
+        if turn is not None:
+            image = cv2.rotate(image, turn)
         self.frames_read += 1
         return Frame(np.ascontiguousarray(image), self.clock.now(), MappingProxyType({"index": self.frames_read - 1}))
 

@@ -57,7 +57,7 @@ class ScriptedPort(SerialBase):
 
     def __init__(self, pairs: Sequence[Pair], *, clock: Clock | None = None, name: str = "script://board",
                  disconnect_at: int | None = None) -> None:
-        self.pairs = [(p[0], p[1], float(p[2]) if len(p) > 2 else 0.0) for p in pairs]  # type: ignore[misc]
+        self.pairs = [(p[0], p[1], float(p[2]) if len(p) > 2 else 0.0) for p in pairs]
         self.clock = clock if clock is not None else VirtualClock()
         self.done = 0
         self.sent = bytearray()

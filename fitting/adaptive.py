@@ -333,7 +333,8 @@ class _Fitter:
 
     # -- errors --------------------------------------------------------------------------------
 
-    def samples(self, nets: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, ...]:
+    def samples(self, nets: np.ndarray, cells: np.ndarray) -> tuple[
+            np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
         """Valid samples owned by each leaf, with the patch evaluated at their grid parameters.
 
         Cells are half-open (the grid's last row and column close them). Leaves of equal shape are

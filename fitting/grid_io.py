@@ -96,6 +96,7 @@ def read_grid(path: PathLike, *, units: str | None = None) -> Grid:
         raise GridFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     if suffix == ".npz":
         return _read_npz(path, units)
+    assert data is not None
     return _read_ply(path, data, units)
 
 
@@ -234,7 +235,7 @@ def _write_npz(grid: Grid, path: Path) -> None:
     if grid.heights is not None:
         arrays["heights"] = np.asarray(grid.heights, dtype=np.float64)
     with atomic_write(path) as fh:
-        np.savez_compressed(fh, **arrays)
+        np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as its allow_pickle
 
 
 # -- PLY: header -------------------------------------------------------------------------------
@@ -421,6 +422,7 @@ def _read_ply(path: Path, data: bytes, units: str | None) -> Grid:
     if len(grid_el.properties) != 1 or grid_el.properties[0].count_dtype is None:
         raise fail("element 'range_grid' must have exactly one list property (list uchar int vertex_indices)")
     gprop = grid_el.properties[0]
+    assert gprop.count_dtype is not None
     if gprop.count_dtype[0] not in "iu" or gprop.dtype[0] not in "iu":
         raise fail(
             f"range_grid list must have integer count and index "
@@ -527,6 +529,7 @@ def _read_binary_body(
     entries: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     vdtype = np.dtype([(p.name, order + p.dtype) for p in vprops])
+    assert gprop.count_dtype is not None  # a list property
     head, item = np.dtype(gprop.count_dtype).itemsize, np.dtype(gprop.dtype).itemsize
     available = len(data) - offset
     need = nvert * vdtype.itemsize + entries * head

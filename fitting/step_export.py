@@ -467,7 +467,8 @@ def read_step(path: PathLike, *, units: str | None = None) -> StepContents:
 def face_parameter_bounds(face: Any) -> tuple[float, float, float, float]:
     """``(u_min, u_max, v_min, v_max)`` of a face's own parameter domain (its trimming wire)."""
     occ = _occt()
-    return tuple(float(x) for x in occ.BRepTools.UVBounds_s(face))
+    u0, u1, v0, v1 = (float(x) for x in occ.BRepTools.UVBounds_s(face))
+    return u0, u1, v0, v1
 
 
 def evaluate_face(face: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

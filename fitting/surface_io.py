@@ -36,14 +36,25 @@ class SurfaceIOError(FittingError, ValueError):
 
 
 class SurfaceLike(Protocol):
-    """What the writers need of :class:`lasersurf.fitting.surface.BezierSurface`."""
+    """What the writers need of :class:`lasersurf.fitting.surface.BezierSurface` (read-only)."""
 
-    control_nets: np.ndarray
-    cells: np.ndarray
-    levels: np.ndarray
-    grid_shape: tuple[int, int]
-    periodic: bool
-    units: str
+    @property
+    def control_nets(self) -> np.ndarray: ...
+
+    @property
+    def cells(self) -> np.ndarray: ...
+
+    @property
+    def levels(self) -> np.ndarray: ...
+
+    @property
+    def grid_shape(self) -> tuple[int, int]: ...
+
+    @property
+    def periodic(self) -> bool: ...
+
+    @property
+    def units(self) -> str: ...
 
     def tessellate(self, *, step: float = 1.0, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -387,7 +398,8 @@ def write_preview(
     quads = np.stack([np.stack(corner, axis=1) for corner in ((c0, r0), (c1, r0), (c1, r1), (c0, r1))], axis=1)
     mosaic.add_collection(
         PolyCollection(
-            quads, facecolors=cmap[levels], edgecolors="black", alpha=0.55,
+            quads,  # type: ignore[arg-type]  # matplotlib's stubs miss an (N, 4, 2) array of polygons
+            facecolors=cmap[levels], edgecolors="black", alpha=0.55,
             linewidths=float(np.clip(20.0 / np.sqrt(len(cells)), 0.1, 0.6)),
         )  # fmt: skip
     )

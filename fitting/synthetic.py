@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import gaussian_filter
@@ -190,7 +191,8 @@ def vase(
     """
     _check_size(rows, cols)
     _check_positive(height=height, radius=radius)
-    shape = {"height": height, "radius": radius, "bulge": bulge, "bumps": bumps, "bump_amplitude": bump_amplitude}
+    shape: dict[str, Any] = {"height": height, "radius": radius, "bulge": bulge, "bumps": bumps,
+                             "bump_amplitude": bump_amplitude}
     z = height * np.arange(rows) / (rows - 1)
     r, dr = vase_profile(z, order=1, **shape)
     dense = vase_profile(np.linspace(0.0, height, 4097), **shape)[0]
@@ -309,7 +311,8 @@ def vase_distance(
     The problem reduces to the distance from ``(rho, z)`` to the profile curve ``(r(s), s)``: seeded
     from 4097 profile samples, then refined by safeguarded Newton steps on ``s``.
     """
-    shape = {"height": height, "radius": radius, "bulge": bulge, "bumps": bumps, "bump_amplitude": bump_amplitude}
+    shape: dict[str, Any] = {"height": height, "radius": radius, "bulge": bulge, "bumps": bumps,
+                             "bump_amplitude": bump_amplitude}
     p = np.asarray(points, dtype=np.float64)
     out_shape = p.shape[:-1]
     p = p.reshape(-1, 3)

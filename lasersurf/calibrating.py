@@ -155,11 +155,17 @@ def _procedure(reader: SessionReader, want: str) -> PatternSpec:
     return PatternSpec.from_dict(cal["pattern"])
 
 
+def _frame(reader: SessionReader, event: Event) -> np.ndarray:
+    image = reader.load(event).image
+    assert image is not None  # a loaded event has its frame
+    return image
+
+
 def held_views_from_session(session: Path) -> tuple[list[np.ndarray], PatternSpec]:
     """The views of a recorded intrinsics session, in view order, and its pattern."""
     reader = SessionReader(session)
     spec = _procedure(reader, "intrinsics")
-    return [reader.load(e).image for e in reader.events], spec
+    return [_frame(reader, e) for e in reader.events], spec
 
 
 def turntable_views_from_session(session: Path) -> tuple[list[TurntableView], PatternSpec, dict[str, Any]]:
@@ -174,9 +180,8 @@ def turntable_views_from_session(session: Path) -> tuple[list[TurntableView], Pa
         captures = steps[step]
         if 0 not in captures:
             continue
-        background = reader.load(captures[0])
-        lasers = {k: reader.load(e).image for k, e in captures.items() if k != 0}
-        views.append(TurntableView(background.angle_deg, background.image, lasers))
+        lasers = {k: _frame(reader, e) for k, e in captures.items() if k != 0}
+        views.append(TurntableView(captures[0].angle_deg, _frame(reader, captures[0]), lasers))
     return views, spec, dict(reader.start.calibration or {})
 
 

@@ -33,7 +33,6 @@ checked by the same rules; :func:`load` prefixes the source and section to the e
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import numbers
 import types
@@ -140,7 +139,7 @@ def _describe(hint: Any, lim: Limits | None, *, plural: bool = False) -> str:
         return f"a list of {distinct}{_describe(item, lim, plural=True)}"
     if origin is dict or hint is dict:
         return "a table"
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return f"a table of {hint.__name__}"
     names = {bool: ("true or false", "booleans"), int: ("an integer", "integers"), float: ("a number", "numbers"),
              str: ("a string", "strings")}
@@ -237,14 +236,20 @@ class _Field:
     required: bool
 
 
-@functools.cache
+_SPECS: dict[type, dict[str, _Field]] = {}
+
+
 def _spec(cls: type) -> dict[str, _Field]:
-    hints = typing.get_type_hints(cls)
-    return {
-        f.name: _Field(f.name, hints[f.name], f.metadata.get(_LIMITS),
-                       f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
-        for f in dataclasses.fields(cls) if f.init
-    }
+    """The loadable fields of a dataclass (read once per class)."""
+    spec = _SPECS.get(cls)
+    if spec is None:
+        hints = typing.get_type_hints(cls)
+        spec = _SPECS[cls] = {
+            f.name: _Field(f.name, hints[f.name], f.metadata.get(_LIMITS),
+                           f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+            for f in dataclasses.fields(cls) if f.init
+        }
+    return spec
 
 
 def _where(source: str | None, section: str | None) -> str:

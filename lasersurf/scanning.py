@@ -72,6 +72,8 @@ class Reconstruction(DocumentRouter):
     def event(self, doc: Event) -> None:
         if self.builder is None:
             raise ReconstructionError("an event came before the start document")
+        if doc.image is None:
+            raise ReconstructionError(f"event {doc.seq} came without its frame")
         self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)
         self.events += 1
 
@@ -128,7 +130,8 @@ def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(truth))
 
     def stats(points: np.ndarray) -> dict[str, float]:
-        d = scene.compute_distance(o3d.core.Tensor(np.asarray(points, dtype=np.float32))).numpy().astype(np.float64)
+        query = o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
+        d = scene.compute_distance(query).numpy().astype(np.float64)
         return {"rms": float(np.sqrt(np.mean(d**2))), "max": float(d.max()), "points": int(len(d))}
 
     return {"units": "mm", "cloud": stats(cloud), "surface": stats(surface_points)}
@@ -321,7 +324,7 @@ def scan_rig(
         truth_dir = outdir / "ground_truth"
         truth_dir.mkdir(parents=True, exist_ok=True)
         truth = simulated.renderer.object_mesh(0.0)
-        o3d.io.write_triangle_mesh(str(truth_dir / "object.ply"), truth)
+        o3d.io.write_triangle_mesh(str(truth_dir / "object.ply"), truth)  # type: ignore[arg-type]  # stubs miss str paths
         simulated.sim.rig.to_toml(truth_dir / "rig.toml")
     part, recon = _scan(config, outdir, board, camera, clock, rig_dict, resume=resume, confirm_reset=confirm_reset,
                         progress=progress, rig=rig, stop=stop, consumers=consumers)

@@ -9,6 +9,7 @@ so a scan runner that does not wait for the motion to end is caught.
 
 from __future__ import annotations
 
+import functools
 from types import MappingProxyType
 
 import numpy as np
@@ -106,6 +107,7 @@ class SimulatedCamera:
         frame is an average over time), ``exposure_start``, ``exposure``.
         """
         self._need()
+        assert self._settings.exposure is not None and self._settings.gain is not None  # the simulated camera has both
         exposure = float(self._settings.exposure)
         start = self.clock.now()
         self.clock.sleep(exposure)
@@ -115,7 +117,8 @@ class SimulatedCamera:
         moving = any(s.moving for s in states) or len({s.angle_deg for s in states}) > 1
         changed = moving or len({frozenset(s.lasers_on) for s in states}) > 1
         if changed:
-            linear = sum(self.renderer.render_linear(s.angle_deg, s.lasers_on) for s in states[1:-1]) / self.blur_samples
+            frames = (self.renderer.render_linear(s.angle_deg, s.lasers_on) for s in states[1:-1])
+            linear = functools.reduce(np.add, frames) / self.blur_samples
         else:
             linear = self.renderer.render_linear(states[0].angle_deg, states[0].lasers_on)
         scale = float(self._settings.gain) * exposure

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -315,7 +316,7 @@ class MockFabScanFirmware(MockDevice):
             c0 = float(f(0.676) * f(math.sqrt(2.0 / BLOCKING_ACCELERATION)) * f(1e6))
             to_stop = int(f(f(speed) * f(speed)) / f(2.0 * BLOCKING_ACCELERATION))
             if to_stop <= 1:  # computeNewSpeed at the copy's target: stopped
-                state = dict(speed=0.0, n=0, c0=c0, cn=c0, direction=1)
+                state: dict[str, Any] = dict(speed=0.0, n=0, c0=c0, cn=c0, direction=1)
             else:
                 state = dict(speed=-float(f(1e6) / f(c0)), n=1, c0=c0, cn=c0, direction=-1)
             try:  # the target is absolute on the turntable object's own count

@@ -29,7 +29,7 @@ import numpy as np
 import open3d as o3d
 
 from lasersurf.simulators.errors import SimulatorError
-from lasersurf.simulators.scene import PlacedSurface, Scene, sample_bilinear
+from lasersurf.simulators.scene import Albedo, PlacedSurface, Scene, sample_bilinear
 from lasersurf.simulators.simrig import SimulatedRig
 from lasersurf.triangulation.rig import CameraModel, rotation_about_z
 
@@ -107,7 +107,7 @@ class _Placed:
     frame_vertices: np.ndarray  # (V, 3) in the scene's frame
     triangles: np.ndarray
     local_normals: np.ndarray | None  # (V, 3) vertex normals in the local frame, None: flat
-    albedo: object
+    albedo: Albedo
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,8 +170,8 @@ class Renderer:
         verts = s.transformed(r, t)
         scene = self._rotating if placed.on_turntable else self._static
         mesh = o3d.t.geometry.TriangleMesh()
-        mesh.vertex.positions = o3d.core.Tensor(verts.astype(np.float32))
-        mesh.triangle.indices = o3d.core.Tensor(s.triangles)
+        mesh.vertex.positions = o3d.core.Tensor(verts.astype(np.float32))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
+        mesh.triangle.indices = o3d.core.Tensor(s.triangles)  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
         gid = scene.add_triangles(mesh)
         ids = self._gid[placed.on_turntable]
         while len(ids) <= gid:
@@ -194,7 +194,7 @@ class Renderer:
         d = dirs @ m
         rays = np.concatenate([o, d], axis=1).astype(np.float32)
         scene = self._rotating if rotating else self._static
-        out = scene.cast_rays(o3d.core.Tensor(rays))
+        out = scene.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
         gid = out["geometry_ids"].numpy().astype(np.int64)
         gid[gid == _MISS] = -1
         return {
@@ -370,7 +370,8 @@ class Renderer:
         d = (source - points) @ m
         rays = np.concatenate([o, d], axis=1).astype(np.float32)
         scene = self._rotating if rotating else self._static
-        return scene.test_occlusions(o3d.core.Tensor(rays), tnear=1e-4, tfar=1.0 - 1e-4).numpy().astype(bool)
+        occluded = scene.test_occlusions(o3d.core.Tensor(rays), tnear=1e-4, tfar=1.0 - 1e-4)  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
+        return occluded.numpy().astype(bool)
 
     def _laser_light(self, index: int, angle_deg: float, hits: _Hits, *, shadow_rotating: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Laser ``index`` light on the given hits: (pixel index, BGR contribution, points) of lit ones.

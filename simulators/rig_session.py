@@ -118,7 +118,7 @@ class SimulatedScanner:
         USB), so the table's position survives only on a board without it.
         """
         port = mock_port(clock=self.clock, firmware=self.firmware)
-        defaults = {"poll_interval": self.board.poll_interval} if self.dialect == "horus" else {}
+        defaults: dict[str, Any] = {"poll_interval": self.board.poll_interval} if isinstance(self.board, HorusBoard) else {}
         return DRIVERS[self.dialect](port, **{**defaults, **options})
 
     def close(self) -> None:

@@ -9,6 +9,7 @@ patterns, :mod:`lasersurf.simulators.targets`) are placed either in the camera f
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -249,7 +250,7 @@ def box(width: float = 50.0, depth: float = 40.0, height: float = 60.0, *, albed
     return Surface("object", v - [width / 2, depth / 2, 0.0], t, albedo or UniformAlbedo(), smooth=False)
 
 
-SHAPES = {"sphere": sphere, "cylinder": cylinder, "torus": torus, "box": box, "vase": vase}
+SHAPES: dict[str, Callable[..., Surface]] = {"sphere": sphere, "cylinder": cylinder, "torus": torus, "box": box, "vase": vase}
 
 
 def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None = None) -> Surface:
@@ -268,7 +269,7 @@ def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None 
     path = Path(shape)
     if not path.is_file():
         raise SceneError(f"shape: expected one of {sorted(SHAPES)} or a mesh file, got {str(shape)!r}")
-    mesh = o3d.io.read_triangle_mesh(str(path))
+    mesh = o3d.io.read_triangle_mesh(str(path))  # type: ignore[arg-type]  # open3d's stubs miss str paths
     if len(mesh.triangles) == 0:
         raise SceneError(f"{path}: open3d read no triangles from this file")
     v, t = _from_legacy(mesh)

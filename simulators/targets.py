@@ -107,7 +107,7 @@ def chessboard(inner: tuple[int, int] = (9, 6), square: float = 12.0, *, margin:
         raise TargetError(f"chessboard: square must be a multiple of {1 / TEXELS_PER_MM} mm, got {square}")
     sq_px = int(round(sq_px))
     ii, jj = np.meshgrid(np.arange((cols + 1) * sq_px) // sq_px, np.arange((rows + 1) * sq_px) // sq_px)
-    board = np.where((ii + jj) % 2 == 0, 0, 255).astype(np.uint8)
+    board: np.ndarray = np.where((ii + jj) % 2 == 0, 0, 255).astype(np.uint8)
     board = cv2.copyMakeBorder(board, m_px, m_px, m_px, m_px, cv2.BORDER_CONSTANT, value=255)
     origin = (-square - m_px / TEXELS_PER_MM, -square - m_px / TEXELS_PER_MM)  # first inner corner at (0, 0)
     surface, size = _plate(name, _grey(board, black, white), origin, samples)
@@ -129,7 +129,7 @@ def charuco(squares: tuple[int, int] = (7, 5), square: float = 15.0, marker: flo
     origin = (-m_px / TEXELS_PER_MM, -m_px / TEXELS_PER_MM)
     surface, size = _plate(name, _grey(img, black, white), origin, samples)
     obj = np.asarray(board.getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
-    return Target("charuco", surface, obj, tuple(squares), size, origin, board)
+    return Target("charuco", surface, obj, (squares[0], squares[1]), size, origin, board)
 
 
 def rotation_from_rvec(rvec: np.ndarray) -> np.ndarray:

@@ -222,7 +222,8 @@ def calibrate_intrinsics(frames: Sequence[np.ndarray], pattern: Pattern, *, min_
         per_view.append(float(np.sqrt(np.mean(np.sum((proj - p.reshape(-1, 2)) ** 2, axis=1)))))
     k = np.asarray(k, dtype=np.float64)
     k[0, 1] = 0.0
-    camera = CameraModel(w, h, tuple(tuple(float(x) for x in row) for row in k), tuple(float(x) for x in np.ravel(dist)[:5]))
+    matrix = tuple((float(row[0]), float(row[1]), float(row[2])) for row in k)
+    camera = CameraModel(w, h, matrix, tuple(float(x) for x in np.ravel(dist)[:5]))
     return IntrinsicsResult(camera, float(rms), np.array(per_view), np.array(used), spread)
 
 
@@ -399,7 +400,8 @@ def calibrate_rig(camera: CameraModel, views: Sequence[TurntableView], pattern: 
         raise CalibrationError("pattern.origin_height: expected the height of the pattern origin above the platform (mm), got None")
     detection = detection or DetectionConfig()
     k, dist = camera.K, camera.dist
-    poses, angles, corner_sets, laser_points, pose_rms = [], [], [], {}, []
+    poses, angles, corner_sets, pose_rms = [], [], [], []
+    laser_points: dict[int, list[np.ndarray]] = {}
     n_views_laser: dict[int, int] = {}
     common = None
     for view in views:

@@ -291,7 +291,7 @@ class LaserPlane:
             raise RigModelError(f"{key}.plane: expected a unit normal, got |n| = {norm:.9g}")
 
     @classmethod
-    def through(cls, index: int, normal: Sequence[float], point: Sequence[float]) -> LaserPlane:
+    def through(cls, index: int, normal: Sequence[float] | np.ndarray, point: Sequence[float] | np.ndarray) -> LaserPlane:
         """The plane with the (not necessarily unit) ``normal`` through ``point`` (camera frame)."""
         n = np.asarray(normal, dtype=np.float64)
         n = n / np.linalg.norm(n)

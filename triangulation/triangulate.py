@@ -129,7 +129,7 @@ def laser_mask(rig: RigModel, laser: int, crop: Cylinder, *, margin: float = 4.0
         z = (d_t - n_t[0] * x - n_t[1] * y) / n_t[2]
         keep = (z >= crop.z_min) & (z <= crop.height)
         pts.append(np.column_stack([x, y, z])[keep])
-    mask = np.zeros((cam.height, cam.width), np.uint8)
+    mask: np.ndarray = np.zeros((cam.height, cam.width), np.uint8)
     if not pts:
         return mask.astype(bool)
     region = np.concatenate(pts)

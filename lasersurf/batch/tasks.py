@@ -12,6 +12,7 @@ import hashlib
 import json
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,7 +148,7 @@ def simulate_tasks(
     return tasks
 
 
-def _unique(tasks: list[Task], *, what: str, hint: str) -> None:
+def _unique(tasks: Sequence[Task], *, what: str, hint: str) -> None:
     seen: dict[str, Task] = {}
     for task in tasks:
         if task.name in seen and seen[task.name] == task:

@@ -6,7 +6,7 @@ import argparse
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, overload
 
 from lasersurf.config import ConfigError, ScannerConfig, load_config
 from lasersurf.triangulation.rig import RigModel
@@ -41,6 +41,14 @@ class Overrides:
     def __call__(self, config: ScannerConfig) -> ScannerConfig:
         config = config.override("plan", steps_per_revolution=self.steps)
         return config.override("fit", threshold=self.threshold)
+
+
+@overload
+def rig_from(path: Path | None, *, required: Literal[True]) -> RigModel: ...
+
+
+@overload
+def rig_from(path: Path | None, *, required: bool) -> RigModel | None: ...
 
 
 def rig_from(path: Path | None, *, required: bool) -> RigModel | None:

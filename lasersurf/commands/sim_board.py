@@ -21,7 +21,7 @@ from lasersurf.simulators.pty_server import BAUD_CONSTANTS, PtyServer
 DEFAULTS = {"horus": (DEFAULT_NAME, BAUDRATE), "fabscan": (FABSCAN_VERSION, FABSCAN_BAUDRATE)}
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim-board`` parser to the CLI."""
     parser = subparsers.add_parser(
         "sim-board", help="serve a mock scanner board (horus-fw or FabScan) on a pseudo-terminal",

@@ -54,6 +54,7 @@ class Serial(SerialBase):
     """Serial port whose far end is an in-process mock board."""
 
     BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400)
+    is_open: bool
 
     def __init__(self, *args: Any, firmware: MockBoard | None = None, **kwargs: Any) -> None:
         self.firmware: MockBoard | None = firmware
