@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +51,7 @@ def save_config(path: str | os.PathLike[str], changes: Mapping[str, Mapping[str,
         if table is None:
             table = tomlkit.table()
             doc[name] = table
-        elif not isinstance(table, Mapping):
+        elif not isinstance(table, MutableMapping):
             raise ConfigError(f"{path}: [{name}] is not a table; nothing was written")
         for key, value in values.items():
             if value is None:

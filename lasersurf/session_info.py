@@ -31,7 +31,7 @@ def info_lines(reader: SessionReader, *, verified: bool = False) -> list[str]:
     ]
     if reader.torn_bytes:
         lines.append(f"  a torn last line ({reader.torn_bytes} bytes) was ignored")
-    if reader.complete:
+    if reader.complete and reader.stop is not None:
         lines.append(f"  complete: stop {reader.stop.exit_status}")
     else:
         status = f"stopped: {reader.stop.exit_status} ({reader.stop.reason})" if reader.stop else "interrupted (no stop)"

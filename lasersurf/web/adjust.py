@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
+import numpy as np
 
 from lasersurf.detecting import OverlayDetector
 from lasersurf.web.hub import Hub
@@ -81,7 +82,7 @@ class AdjustStream:
         self._wake = threading.Event()
         self._quit = threading.Event()
         self._lit = False
-        self._held: tuple[int, float, object] | None = None  # (rig generation, time, frame)
+        self._held: tuple[int, float, np.ndarray] | None = None  # (rig generation, time, frame)
         self._thread = threading.Thread(target=self._run, name="adjust-stream", daemon=True)
 
     def start(self) -> None:
@@ -154,7 +155,7 @@ class AdjustStream:
                   "width": int(frame.shape[1]), "height": int(frame.shape[0])}
         self.hub.publish_binary("frame", header, jpeg.tobytes())
 
-    def _background(self, settings: AdjustSettings) -> object:
+    def _background(self, settings: AdjustSettings) -> np.ndarray | None:
         if settings.background == "none":
             return None
         if settings.background == "each":

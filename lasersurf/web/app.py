@@ -28,7 +28,7 @@ import io
 import json
 import logging
 import zipfile
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +181,7 @@ def create_app(service: LiveService, *, token: str | None = None, loopback_only:
             if hub.remove(client):
                 await run_in_threadpool(service.controller_left)
 
-    def _handle(client: Any, message: dict[str, Any]) -> dict[str, Any] | None:
+    def _handle(client: Any, message: Mapping[str, Any]) -> dict[str, Any] | None:
         text = message.get("text")
         if text is None:
             return {"type": "error", "message": "websocket: expected a JSON text message such as {\"op\": \"control\"}"}

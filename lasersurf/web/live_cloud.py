@@ -70,7 +70,7 @@ class LiveCloud(DocumentRouter):
 
     def event(self, doc: Event) -> None:
         self.events += 1
-        if self.builder is not None:
+        if self.builder is not None and doc.image is not None:
             self.builder.add(doc.step, doc.angle_deg, doc.laser, doc.image)  # laser 0: the step's background
         if self.builder is None or doc.laser == 0:
             self._send({"type": "progress", "phase": "capturing", "step": doc.step}, b"")

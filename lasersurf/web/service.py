@@ -344,9 +344,11 @@ class LiveService:
         with rig.hold(f"{job.kind} {job.name}"):
             if resume is None:
                 rig.board.connect()  # the table's position now is the scan's origin, as for lasersurf scan
+            model = rig.rig
+            assert model is not None  # scan() refuses a rig without its calibration
             try:
                 return scan_rig(config, job.outdir, board=rig.board, camera=rig.camera, clock=rig.clock,
-                                rig_dict=rig.rig.to_dict(), rig=rig.rig, simulated=rig.simulated, resume=resume,
+                                rig_dict=model.to_dict(), rig=model, simulated=rig.simulated, resume=resume,
                                 confirm_reset=confirm_reset, progress=False, stop=job.stop, consumers=[job.live])
             finally:
                 problems = rig.safe()
