@@ -1,20 +1,27 @@
 """Fitting: adaptive G1 bicubic Bezier surfaces from a rectangular grid.
 
-Implements A. Marhraoui Hsaini, A. Bouazi, A. Mahdaoui and E. H. Sbai (Ecole Superieure de
-Technologie de Meknes), "Reconstruction and adjustment of surfaces from a 3-D point cloud": bicubic
-Bezier patches over a rectangular-topology grid, G1 across patch edges by tangent-plane control
-points (its equations 9-1 to 9-6), adaptive subdivision until every sample is within a threshold.
+The method is that of A. Marhraoui Hsaini, A. Bouazi, A. Mahdaoui and E. H. Sbai, "Reconstruction
+and adjustment of surfaces from a 3-D point cloud" (Ecole Superieure de Technologie de Meknes):
+bicubic Bernstein-Bezier patches (eq 1) over the squares of a control grid whose vertices carry
+tangent-plane stencils (eq 8, 9-1...9-6), adaptively subdivided until every sample is within a
+threshold. Where it assumes one smooth sheet of clean data, this package cuts the grid at its
+discontinuities, measures exact closest-point distances, trims to the data and orients the result.
 """
 
-from lasersurf.fitting.continuity import Continuity, measure_continuity
-from lasersurf.fitting.errors import FitParameterError, FittingError, GridError, GridFileError
 from lasersurf.fitting.adaptive import FitResult, LevelStats, Vertices, fit
+from lasersurf.fitting.closest import Closest, surface_distance
+from lasersurf.fitting.continuity import Continuity, measure_continuity
+from lasersurf.fitting.discontinuities import Segmentation, segment
+from lasersurf.fitting.errors import FitParameterError, FittingError, GridError, GridFileError
 from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.options import FitOptions
 from lasersurf.fitting.surface import BezierSurface
 
 __all__ = [
     "BezierSurface",
+    "Closest",
     "Continuity",
+    "FitOptions",
     "FitParameterError",
     "FitResult",
     "FittingError",
@@ -22,7 +29,10 @@ __all__ = [
     "GridError",
     "GridFileError",
     "LevelStats",
+    "Segmentation",
     "Vertices",
     "fit",
     "measure_continuity",
+    "segment",
+    "surface_distance",
 ]

@@ -1,15 +1,25 @@
 """Adaptive G1 bicubic Bezier fitting of a rectangular grid (sections II-IV of the seed paper).
 
-1. An initial control grid of ``Nu x Nv`` squares whose vertices are data samples.
-2. Each vertex gets a tangent plane and a stencil of eight control points on it (eq 8, 9-1...9-6;
+The paper's method, inside each region of the grid:
+
+1. The grid is cut at its discontinuities into regions, one smooth sheet each
+   (:mod:`lasersurf.fitting.discontinuities`); samples of regions too small to fit (mixed pixels)
+   are rejected. The paper assumes one sheet; each region is fitted on its own, the other
+   regions' samples being holes to it.
+2. An initial control grid of ``Nu x Nv`` squares over the region, whose vertices are data samples.
+3. Each vertex gets a tangent plane and a stencil of eight control points on it (eq 8, 9-1...9-6;
    see :mod:`lasersurf.fitting.stencil`).
-3. Every square is a bicubic Bernstein-Bezier patch (eq 1) built from its four corner stencils.
-4. A square is accepted when every data sample inside it is within ``threshold`` of its patch
-   (closest-point distance); otherwise it is split into four.
-5. New vertices are snapped to the data sample at the split index and get a fresh tangent plane.
+4. Every square is a bicubic Bernstein-Bezier patch (eq 1) built from its four corner stencils.
+5. A square is accepted when every data sample in it is within ``threshold`` of the surface: the
+   exact closest-point distance over its patch and the patches around it
+   (:mod:`lasersurf.fitting.closest`); otherwise it is split into four.
+6. New vertices are snapped to the data sample at the split index and get a fresh tangent plane.
    Where the paper is silent: a new vertex on an edge of a square that is *not* split (a
    T-junction) is not snapped but takes position, derivatives and twist from that neighbour's
    patch at that point (de Casteljau), so the surface never cracks and stays G1 there.
+7. The surface is trimmed to the data (:mod:`lasersurf.fitting.trimming`) and oriented so that
+   its normals point out of the object; the final distances are those of every sample to the
+   emitted surface.
 """
 
 from __future__ import annotations
@@ -23,28 +33,39 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.ndimage import maximum_filter
 
+from lasersurf.fitting.closest import WINDOW, Closest, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
+from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
 from lasersurf.fitting.errors import FitParameterError, GridError
-from lasersurf.fitting.grid import Grid
-from lasersurf.fitting.projection import block_evaluation, closest_points
-from lasersurf.fitting.stencil import PLANES, assemble_nets, collapsed_rows, fill_holes, vertex_data
+from lasersurf.fitting.grid import MIN_SAMPLES, Grid
+from lasersurf.fitting.least_squares import hermite_weights, solve, vertex_map
+from lasersurf.fitting.options import FitOptions
+from lasersurf.fitting.stencil import assemble_nets, collapsed_rows, fill_holes, vertex_data
 from lasersurf.fitting.surface import BezierSurface, evaluate_nets
+from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_cells, trim
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
+#: Fewer samples to measure than this are not worth sharing out over threads.
 PARALLEL_SAMPLES = 200_000
 
 
 @dataclass(frozen=True)
 class LevelStats:
-    """One row of the seed paper's Table I, with errors over all valid samples.
+    """One row of the seed paper's Table I, with the errors of the samples to that level's surface.
 
-    ``level`` counts passes: 0 is the initialisation, each later pass splits every rejected square
-    once (a square's own depth, ``BezierSurface.levels``, never exceeds ``max_depth``).
+    In :attr:`FitResult.levels` a row is a subdivision depth (0 is the initialisation); in
+    :attr:`FitResult.passes` a row is one pass of the algorithm (every rejected square split
+    once), ``depth`` being the deepest square after it. They differ only where a pass splits
+    no square deeper (a coarse neighbour pinning a T-junction, see :func:`fit`). Errors are the
+    exact distances of the fitted samples to the untrimmed surfaces of that level.
     """
 
     level: int
+    depth: int
     new_points: int
     accumulated_points: int
     squares: int
@@ -56,12 +77,13 @@ class LevelStats:
 
 @dataclass(frozen=True, eq=False)
 class Vertices:
-    """The control grid's vertices and their Hermite data (grid-index units).
+    """The control grid's vertices and their Hermite data (grid-index units), all regions.
 
     Attributes
     ----------
     rows, cols : (V,) int
         Grid indices.
+    region : (V,) int
     position, normal, tu, tv, twist : (V, 3) float
     derived : (V,) bool
         T-junction vertices, whose data come from the neighbouring patch they lie on.
@@ -69,6 +91,7 @@ class Vertices:
 
     rows: np.ndarray
     cols: np.ndarray
+    region: np.ndarray
     position: np.ndarray
     normal: np.ndarray
     tu: np.ndarray
@@ -84,33 +107,54 @@ class FitResult:
     Attributes
     ----------
     surface : BezierSurface
-        The patches: ``surface.control_nets (P, 4, 4, 3)``, ``surface.cells (P, 4)``.
+        The emitted (trimmed, oriented) patches: ``surface.control_nets (P, 4, 4, 3)``,
+        ``surface.cells (P, 4)``, ``surface.regions (P,)``.
     grid : Grid
         The input.
-    status : (P,) int
-        1 accepted within the threshold, 2 flagged (accepted at minimum size or maximum depth
-        without meeting it).
+    segmentation : Segmentation
+        Cuts, regions and rejected samples.
+    leaf_cells : (L, 4) int
+        The fitted squares (quadtree leaves) of all regions, global cells.
+    leaf_nets : (L, 4, 4, 3) float
+        Their patches, untrimmed (each region's quadtree tiles its bounding box).
+    status : (L,) int
+        Per square: 1 accepted within the threshold, 2 flagged (left at the minimum size or the
+        maximum depth without meeting it).
+    leaf_levels, leaf_regions : (L,) int
+    patch_leaf : (P,) int
+        The square each emitted patch comes from.
     vertices : Vertices
-    levels : list of LevelStats
-        Level 0 is the initialisation.
+    levels, passes : list of LevelStats
+        By subdivision depth (the paper's Table I) and by pass.
     errors : (R, C) float
-        Closest-point distance of each sample to the surface (NaN where no sample).
+        Exact closest-point distance of each sample to the emitted surface (NaN where no
+        sample; rejected samples included, see ``segmentation.rejected``).
     parametric_errors : (R, C) float
-        Distance to the surface point at the sample's own grid parameter.
+        Distance to the surface point at the sample's own grid parameter (NaN where no patch).
+    converged : (R, C) bool
+        The closest point of the sample passed the first-order test.
     continuity : Continuity
-    params : dict
+    options : FitOptions
     seconds : float
     """
 
     surface: BezierSurface
     grid: Grid
+    segmentation: Segmentation
+    leaf_cells: np.ndarray
+    leaf_nets: np.ndarray
     status: np.ndarray
+    leaf_levels: np.ndarray
+    leaf_regions: np.ndarray
+    patch_leaf: np.ndarray
     vertices: Vertices
     levels: list[LevelStats]
+    passes: list[LevelStats]
     errors: np.ndarray
     parametric_errors: np.ndarray
+    converged: np.ndarray
     continuity: Continuity
-    params: dict[str, Any] = field(default_factory=dict)
+    options: FitOptions
     seconds: float = 0.0
 
     @property
@@ -123,36 +167,79 @@ class FitResult:
         """``(P, 4)`` grid cells ``r0, r1, c0, c1``."""
         return self.surface.cells
 
+    @property
+    def fitted(self) -> np.ndarray:
+        """``(R, C) bool``: the samples the surface represents (valid and not rejected)."""
+        return self.grid.valid & ~self.segmentation.rejected
+
     def evaluate(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Surface points at global fractional grid indices, ``(N, 3)``."""
+        """Surface points at global fractional grid indices, ``(N, 3)`` (NaN where trimmed)."""
         return self.surface(rows, cols)
 
-    def tessellate(self, *, step: float = 1.0, trim: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Triangle mesh; ``trim`` keeps only the data's footprint. See :meth:`BezierSurface.tessellate`."""
-        return self.surface.tessellate(step=step, valid=self.grid.valid if trim else None)
+    def tessellate(self, *, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Triangle mesh of the emitted surface. See :meth:`BezierSurface.tessellate`."""
+        return self.surface.tessellate(step=step)
 
     def report(self) -> dict[str, Any]:
-        """The ``params``, ``levels`` and ``final`` parts of ``report.json``."""
-        valid = self.grid.valid
-        err = self.errors[valid]
+        """The ``params``, ``levels``, ``passes``, ``cuts`` and ``final`` parts of ``report.json``."""
+        fitted = self.fitted
+        err = self.errors[fitted]
+        threshold = self.options.threshold
+        seg = self.segmentation
+        over = err > threshold
+        finite = err[np.isfinite(err)]
+        param = self.parametric_errors[fitted]
+        param = param[np.isfinite(param)]
+        depth_counts = np.bincount(self.surface.levels, minlength=1) if self.surface.patch_count else np.zeros(1)
         return {
-            "params": dict(self.params),
+            "params": asdict(self.options) | {"initial": list(self.options.initial)},
             "levels": [asdict(level) for level in self.levels],
+            "passes": [asdict(level) for level in self.passes],
+            "cuts": {
+                "cut_edges": seg.cut_edges,
+                "regions": seg.regions,
+                "region_samples": seg.region_sizes().tolist(),
+                "rejected_samples": int(seg.rejected.sum()),
+                "rejected_small_regions": int(seg.small.sum()),
+                "rejected_isolated": int((seg.rejected & ~seg.small & ~seg.trimmed).sum()),
+                "rejected_trimmed": int(seg.trimmed.sum()),
+            },
             "final": {
                 "patches": self.surface.patch_count,
+                "squares": len(self.status),
+                "patches_per_depth": depth_counts.tolist(),
                 "vertices": len(self.vertices.rows),
                 "t_junctions": int(self.vertices.derived.sum()),
-                "max_error": float(err.max()),
-                "rms_error": float(np.sqrt(np.mean(err**2))),
-                "max_parametric_error": float(self.parametric_errors[valid].max()),
+                "fitted_samples": int(fitted.sum()),
+                "vertex_fraction": len(self.vertices.rows) / max(int(fitted.sum()), 1),
+                "max_error": float(finite.max()) if len(finite) else float("nan"),
+                "rms_error": float(np.sqrt(np.mean(finite**2))) if len(finite) else float("nan"),
+                "p99_error": float(np.percentile(finite, 99)) if len(finite) else float("nan"),
+                "max_parametric_error": float(param.max()) if len(param) else float("nan"),
+                "over_threshold": int(over.sum()),
+                "over_threshold_fraction": float(over.mean()) if len(over) else 0.0,
+                "unaccepted": int((self.status == FLAGGED).sum()),
+                "not_converged": int((~self.converged[fitted]).sum()),
                 "g1_max_angle_deg": self.continuity.max_angle_deg,
                 "max_gap": self.continuity.max_gap,
-                "unaccepted": int((self.status == FLAGGED).sum()),
                 "continuity_samples": self.continuity.samples,
                 "degenerate_normals": self.continuity.degenerate,
+                "outward_x_col_x_row": float(np.mean(self.surface.orientation == 1)) if self.surface.patch_count else 1.0,
             },
             "seconds": self.seconds,
         }
+
+    def warning(self) -> str | None:
+        """A one-line warning when samples remain beyond the threshold, else None."""
+        final = self.report()["final"]
+        if final["over_threshold"] == 0:
+            return None
+        return (
+            f"{final['over_threshold']} of {final['fitted_samples']} samples "
+            f"({100 * final['over_threshold_fraction']:.2f} %) are beyond the threshold {self.options.threshold:g} "
+            f"{self.grid.units} (p99 {final['p99_error']:.4g}, max {final['max_error']:.4g}); "
+            f"{final['unaccepted']} squares were left at their minimum size or the maximum depth"
+        )
 
 
 def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -168,35 +255,37 @@ def _initial_lines(count: int, squares: int, *, periodic: bool) -> np.ndarray:
     return np.floor(np.linspace(0, count - 1, squares + 1) + 0.5).astype(np.int64)
 
 
-def _validate(grid: Grid, threshold: float, initial: tuple[int, int], plane: str, max_depth: int, quantile: float) -> None:
-    if not isinstance(grid, Grid):
-        raise GridError(f"fit expects a fitting.Grid, got {type(grid).__name__}")
-    if not (isinstance(threshold, (int, float)) and np.isfinite(threshold) and threshold >= 0):
-        raise FitParameterError(f"threshold must be a finite number >= 0, got {threshold!r}")
-    if plane not in PLANES:
-        raise FitParameterError(f"plane must be one of {PLANES}, got {plane!r}")
-    if not (isinstance(max_depth, int) and 0 <= max_depth <= 30):
-        raise FitParameterError(f"max_depth must be an integer in 0..30, got {max_depth!r}")
-    if not 0.0 < quantile <= 1.0:
-        raise FitParameterError(f"quantile must be in (0, 1], got {quantile!r}")
-    nu, nv = initial
-    rows, cols = grid.shape
-    col_span = cols if grid.periodic else cols - 1
-    if not (isinstance(nu, (int, np.integer)) and isinstance(nv, (int, np.integer)) and nu >= 1 and nv >= 1):
-        raise FitParameterError(f"initial grid must be two positive integers, got {initial!r}")
-    if grid.periodic and nv < 2:
-        raise FitParameterError(f"a periodic grid needs at least 2 initial squares around, got {nv}")
-    if nu > rows - 1 or nv > col_span:
-        raise FitParameterError(
-            f"initial grid {nu} x {nv} squares does not fit a {rows} x {cols} grid "
-            f"(at most {rows - 1} x {col_span})"
-        )
+def measure_distances(
+    surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, *,
+    scale: float, pool: ThreadPoolExecutor | None = None, workers: int = 1,
+) -> Closest:
+    """:func:`~lasersurf.fitting.closest.surface_distance`, shared out over threads when worth it.
+
+    Each thread works on its own samples with numpy, which releases the GIL; the result does not
+    depend on the number of threads.
+    """
+    n = len(rows)
+    if pool is None or workers < 2 or n < PARALLEL_SAMPLES:
+        return surface_distance(surface, points, rows, cols, scale=scale)
+    _ = surface.owner, surface.net_frames  # computed once, before the threads read them
+    bounds = np.linspace(0, n, workers + 1).astype(np.int64)
+    parts = list(pool.map(
+        lambda k: surface_distance(
+            surface, points[bounds[k]:bounds[k + 1]], rows[bounds[k]:bounds[k + 1]], cols[bounds[k]:bounds[k + 1]],
+            scale=scale,
+        ),
+        range(workers),
+    ))  # fmt: skip
+    return Closest(*(np.concatenate([getattr(p, name) for p in parts]) for name in Closest.__dataclass_fields__))
 
 
-class _Fitter:
-    """The mutable state of one fit: leaves of the quadtree and the vertices."""
+class _Region:
+    """The mutable state of one region's fit: the leaves of its quadtree and its vertices.
 
-    def __init__(self, grid: Grid, *, plane: str, radius: int, iterations: int) -> None:
+    Works in the region's own grid (its bounding box, other samples NaN).
+    """
+
+    def __init__(self, grid: Grid, options: FitOptions, scale: float) -> None:
         self.grid = grid
         self.rows, self.cols = grid.shape
         self.periodic = grid.periodic
@@ -204,21 +293,21 @@ class _Fitter:
         self.valid = grid.valid
         self.filled = fill_holes(np.nan_to_num(grid.points), self.valid)
         self.poles = collapsed_rows(grid.points, self.valid)
-        self.plane = plane
-        self.radius = radius
-        self.iterations = iterations
+        self.plane = options.plane
+        self.radius = options.window
+        self.scale = scale
         self.ncells = self.cols if self.periodic else self.cols - 1
         # vertices
         self.vkey = np.empty(0, dtype=np.int64)
         self.vrow = np.empty(0, dtype=np.int64)
         self.vcol = np.empty(0, dtype=np.int64)
         self.free_ready = np.empty(0, dtype=bool)
-        self.free = {name: np.empty((0, 3)) for name in ("position", "normal", "tu", "tv")}
+        self.free = {name: np.empty((0, 3)) for name in _DATA}
         self.data = {name: np.empty((0, 3)) for name in ("position", "normal", "tu", "tv", "twist")}
         self.derived = np.empty(0, dtype=bool)
         self.container = np.empty(0, dtype=np.int64)
         self.errors = np.full((self.rows, self.cols), np.nan)
-        self.param_errors = np.full((self.rows, self.cols), np.nan)
+        self.sample_rows, self.sample_cols = np.nonzero(self.valid)
 
     # -- vertices -----------------------------------------------------------------------------
 
@@ -296,18 +385,18 @@ class _Fitter:
         derived = container >= 0
         need = np.flatnonzero(~derived & ~self.free_ready)
         if len(need):
-            pos, nrm, tu, tv = vertex_data(
+            pos, nrm, tu, tv, twist = vertex_data(
                 self.points, self.valid, self.filled, self.vrow[need], self.vcol[need],
                 periodic=self.periodic, plane=self.plane, radius=self.radius, poles=self.poles,
             )
-            for name, value in (("position", pos), ("normal", nrm), ("tu", tu), ("tv", tv)):
+            for name, value in (("position", pos), ("normal", nrm), ("tu", tu), ("tv", tv), ("twist", twist)):
                 self.free[name][need] = value
             self.free_ready[need] = True
-        for name in ("position", "normal", "tu", "tv"):
+        for name in _DATA:
             self.data[name][~derived] = self.free[name][~derived]
-        self.data["twist"][~derived] = 0.0
         self.derived = derived
         self.container = container
+        self.cu, self.cv = cu, cv
         if not derived.any():
             return
         dlev = np.where(derived, levels[np.maximum(container, 0)], -1)
@@ -331,237 +420,182 @@ class _Fitter:
             self.data["twist"][sel] = quv / (hu * hv)
             self.data["normal"][sel] = n
 
+    def least_squares(self, cells: np.ndarray, levels: np.ndarray, corners: np.ndarray, owner: np.ndarray) -> None:
+        """Replace the vertex data by the least-squares fit of the samples (:mod:`.least_squares`).
+
+        Unknowns: every datum of every vertex that is no T-junction, except on a collapsed row
+        (a pole), whose position and ``T_v`` stay (the pole must close). The pull goes to the
+        paper's stencil data.
+        """
+        count = len(self.vkey)
+        names = ("position", "tu", "tv", "twist")
+        data = np.stack([self.data[k] for k in names], axis=1)
+        prior = np.stack([self.free[k] for k in names], axis=1)
+        data = np.where(self.derived[:, None, None], data, prior)
+        free = np.ones((count, 4), dtype=bool)
+        pole = self.poles[self.vrow]
+        free[pole, 0] = False
+        free[pole, 2] = False
+        hu = (cells[:, 1] - cells[:, 0]).astype(np.float64)
+        hv = (cells[:, 3] - cells[:, 2]).astype(np.float64)
+        m, c = vertex_map(free, data, self.container, self.cu, self.cv, corners, hu, hv, levels)
+        if m.shape[1] == 0:
+            return
+        rr, cc = self.sample_rows, self.sample_cols
+        leaf = owner[np.minimum(rr, self.rows - 2), np.mod(cc, self.ncells) if self.periodic else np.minimum(cc, self.ncells - 1)]
+        r0, _, c0, _ = cells[leaf].T
+        u = (rr - r0) / hu[leaf]
+        v = (np.mod(cc - c0, self.cols) if self.periodic else cc - c0) / hv[leaf]
+        w = hermite_weights(u, v, hu[leaf], hv[leaf])  # (N, 4 corners, 4 kinds)
+        n = len(rr)
+        col = (corners[leaf][:, :, None] * 4 + np.arange(4)[None, None, :]).reshape(n, 16)
+        full = sp.csr_matrix((w.reshape(n, 16).ravel(), col.ravel(), np.arange(0, 16 * n + 1, 16)), shape=(n, 4 * count))
+        design = (full @ m).tocsr()
+        fixed = full @ c
+        # how far a unit of each unknown moves the surface: 1 for positions, the vertex's smallest
+        # neighbouring square for derivatives (its T_u moves the surface by h_u / 3 per unit)
+        size_u = np.full(count, np.inf)
+        size_v = np.full(count, np.inf)
+        for k in range(4):
+            np.minimum.at(size_u, corners[:, k], hu)
+            np.minimum.at(size_v, corners[:, k], hv)
+        scale = np.stack([np.ones(count), size_u, size_v, size_u * size_v], axis=1)
+        unknown = np.flatnonzero((free & ~self.derived[:, None]).ravel())
+        f = solve(design, self.points[rr, cc], fixed, prior.reshape(-1, 3)[unknown], scale.ravel()[unknown])
+        new = (m @ f + c).reshape(count, 4, 3)
+        for k, name in enumerate(names):
+            self.data[name] = new[:, k].copy()
+        normal = np.cross(new[:, 1], new[:, 2])
+        length = np.linalg.norm(normal, axis=1, keepdims=True)
+        self.data["normal"] = np.where(length > 0, normal / np.where(length > 0, length, 1.0), self.data["normal"])
+
     # -- errors --------------------------------------------------------------------------------
 
-    def samples(self, nets: np.ndarray, cells: np.ndarray) -> tuple[
-            np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
-        """Valid samples owned by each leaf, with the patch evaluated at their grid parameters.
+    def measure(
+        self, surface: BezierSurface, dirty: np.ndarray | None, pool: ThreadPoolExecutor | None, workers: int
+    ) -> None:
+        """Exact distances of the samples whose candidate patches include a changed leaf.
 
-        Cells are half-open (the grid's last row and column close them). Leaves of equal shape are
-        evaluated together on their tensor grid of parameters (:func:`block_evaluation`).
+        ``dirty`` holds the changed leaves (None: all samples). A sample's distance depends on the
+        patches within :data:`~lasersurf.fitting.closest.WINDOW` cells of it, so those around a
+        changed leaf are measured again too.
         """
-        r0, r1, c0, c1 = cells.T
-        nr = r1 - r0 + (r1 == self.rows - 1)
-        nc = c1 - c0 + ((c1 == self.cols - 1) & (not self.periodic))
-        shapes = np.stack([r1 - r0, c1 - c0, nr, nc], axis=1)
-        kinds, group = np.unique(shapes, axis=0, return_inverse=True)
-        parts = []
-        for g, (hu, hv, n_r, n_c) in enumerate(kinds):
-            leaf = np.flatnonzero(group.ravel() == g)
-            rr = r0[leaf, None] + np.arange(n_r)[None, :]  # (p, n_r)
-            cu = c0[leaf, None] + np.arange(n_c)[None, :]
-            cc = np.mod(cu, self.cols)
-            keep = self.valid[rr[:, :, None], cc[:, None, :]]  # (p, n_r, n_c)
-            if not keep.any():
-                continue
-            flat = np.flatnonzero(keep)
-            p_i, ij = np.divmod(flat, n_r * n_c)
-            i_i, j_i = np.divmod(ij, n_c)
-            evals = [e.reshape(-1, 3) for e in block_evaluation(nets[leaf], np.arange(n_r) / hu, np.arange(n_c) / hv)]
-            if len(flat) < keep.size:
-                evals = [e[flat] for e in evals]
-            parts.append((leaf[p_i], rr[p_i, i_i], cc[p_i, j_i], i_i / hu, j_i / hv, evals))
-        if not parts:
-            empty = np.empty(0, dtype=np.int64)
-            return empty, empty, empty, np.empty(0), np.empty(0), [np.empty((0, 3))] * 6
-        if len(parts) == 1:
-            return (*parts[0][:5], parts[0][5])
-        leaf, rr, cc, u, v = (np.concatenate([p[k] for p in parts]) for k in range(5))
-        seed = [np.concatenate([p[5][k] for p in parts]) for k in range(6)]
-        return leaf, rr, cc, u, v, seed
+        rr, cc = self.sample_rows, self.sample_cols
+        if dirty is not None:
+            changed = np.zeros(surface.patch_count, dtype=bool)
+            changed[dirty] = True
+            cells = changed[surface.owner]
+            mode = ("nearest", "wrap") if self.periodic else "nearest"
+            near = maximum_filter(cells, size=2 * WINDOW + 1, mode=mode)
+            r_hi = np.minimum(rr, self.rows - 2)
+            r_lo = np.maximum(rr - 1, 0)
+            if self.periodic:
+                c_hi, c_lo = np.mod(cc, self.ncells), np.mod(cc - 1, self.ncells)
+            else:
+                c_hi, c_lo = np.minimum(cc, self.ncells - 1), np.maximum(cc - 1, 0)
+            hit = near[r_lo, c_lo] | near[r_lo, c_hi] | near[r_hi, c_lo] | near[r_hi, c_hi]
+            rr, cc = rr[hit], cc[hit]
+        if len(rr) == 0:
+            return
+        closest = measure_distances(surface, self.points[rr, cc], rr, cc, scale=self.scale, pool=pool, workers=workers)
+        self.errors[rr, cc] = closest.distance
 
-    def test(
-        self, nets: np.ndarray, cells: np.ndarray, which: np.ndarray, quantile: float, tol: float,
-        pool: ThreadPoolExecutor | None = None, workers: int = 1,
-    ) -> np.ndarray:
-        """Per-leaf error statistic (max or quantile) for leaves ``which``; NaN when no samples.
+    def leaf_statistic(self, surface: BezierSurface, quantile: float) -> np.ndarray:
+        """Per leaf: the maximum (or the quantile statistic) of its samples' errors; NaN when none.
 
-        With a ``pool`` and at least :data:`PARALLEL_SAMPLES` samples the leaves are shared out in
-        groups of about equal sample counts: each group's work is numpy on its own arrays (the GIL
-        is released), the results are the same. Fewer samples are not worth the threads.
+        A sample belongs to the leaf owning its half-open cell (the grid's last row and column
+        close the cells next to them).
         """
-        r0, r1, c0, c1 = cells[which].T
-        load = np.cumsum((r1 - r0 + 1) * (c1 - c0 + 1))
-        if pool is None or workers < 2 or len(which) < 2 or load[-1] < PARALLEL_SAMPLES:
-            return self._test(nets, cells, which, quantile, tol)
-        parts = np.searchsorted(load, load[-1] * np.arange(1, workers) / workers)
-        groups = [g for g in np.split(np.arange(len(which)), parts) if len(g)]
-        stats = list(pool.map(lambda g: self._test(nets, cells, which[g], quantile, tol), groups))
-        out = np.empty(len(which))
-        for g, stat in zip(groups, stats):
-            out[g] = stat
-        return out
-
-    def _test(self, nets: np.ndarray, cells: np.ndarray, which: np.ndarray, quantile: float, tol: float) -> np.ndarray:
-        leaf, rr, cc, u, v, seed = self.samples(nets[which], cells[which])
-        param, closest = closest_points(
-            nets[which], leaf, self.points[rr, cc], u, v, seed=seed, iterations=self.iterations, tol=tol
-        )
-        self.errors[rr, cc] = closest  # each sample belongs to one leaf: groups write disjoint entries
-        self.param_errors[rr, cc] = param
-        stat = np.full(len(which), np.nan)
+        rr, cc = self.sample_rows, self.sample_cols
+        r = np.minimum(rr, self.rows - 2)
+        c = np.mod(cc, self.ncells) if self.periodic else np.minimum(cc, self.ncells - 1)
+        leaf = surface.owner[r, c]
+        err = self.errors[rr, cc]
+        stat = np.full(surface.patch_count, np.nan)
         if len(leaf) == 0:
             return stat
-        # each leaf's samples are contiguous (see samples)
-        starts = np.flatnonzero(np.r_[True, leaf[1:] != leaf[:-1]])
-        owners = leaf[starts]
         if quantile >= 1.0:
-            stat[owners] = np.maximum.reduceat(closest, starts)
+            stat[np.unique(leaf)] = -np.inf
+            np.maximum.at(stat, leaf, err)
             return stat
-        # the order statistic that leaves floor((1 - q) n) samples above it: a square of n
-        # samples may have that many outliers (none while n < 1 / (1 - q))
-        order = np.lexsort((closest, leaf))  # by leaf, then by error
-        leaf_s, err_s = leaf[order], closest[order]
+        order = np.lexsort((err, leaf))  # by leaf, then by error
+        leaf_s, err_s = leaf[order], err[order]
         starts = np.flatnonzero(np.r_[True, leaf_s[1:] != leaf_s[:-1]])
         counts = np.diff(np.r_[starts, len(leaf_s)])
+        # the order statistic that leaves floor((1 - q) n) samples above it: a square of n
+        # samples may have that many outliers (none while n < 1 / (1 - q))
         pick = starts + counts - 1 - np.floor((1.0 - quantile) * counts + 1e-9).astype(np.int64)
         stat[leaf_s[starts]] = err_s[pick]
         return stat
 
 
-def fit(
-    grid: Grid,
-    *,
-    threshold: float,
-    initial: tuple[int, int] = (3, 6),
-    plane: str = "tls",
-    max_depth: int = 8,
-    quantile: float = 1.0,
-    window: int = 3,
-    newton_iterations: int = 8,
-    progress: Callable[[LevelStats], None] | None = None,
-    workers: int = DEFAULT_WORKERS,
-) -> FitResult:
-    """Fit adaptive G1 bicubic Bezier patches to a grid (the seed paper's method).
+@dataclass
+class _RegionFit:
+    """What one region's fit produced (local cells)."""
 
-    Parameters
-    ----------
-    grid : Grid
-        ``points : (R, C, 3)`` with NaN holes; rows are the paper's u, columns its v.
-    threshold : float
-        A square is accepted when its samples are within this closest-point distance of its
-        patch (grid units).
-    initial : (int, int)
-        ``Nu x Nv`` initial squares (the paper uses 3 x 6).
-    plane : {"tls", "paper"}
-        Tangent plane estimate: total least squares (default; works for vertical planes) or the
-        paper's ``z = ax + by + c`` (eq 8).
-    max_depth : int
-        Maximum subdivision level.
-    quantile : float
-        Acceptance statistic: 1.0 is the paper's maximum; e.g. 0.99 lets a square of ``n`` samples
-        have ``floor(0.01 n)`` outliers beyond the threshold.
-    window : int
-        Half size, in samples, of the neighbourhood used for tangent planes and derivatives (a
-        local cubic fit: needs at least 3).
-    newton_iterations : int
-        Steps of the closest-point projection.
-    progress : callable, optional
-        Called with each level's :class:`LevelStats` as it completes.
-    workers : int
-        Threads sharing the error computation (default: the machine's cores, at most 4); the
-        result does not depend on it.
-
-    Returns
-    -------
-    FitResult
-    """
-    initial = tuple(initial)  # type: ignore[assignment]
-    if len(initial) != 2:
-        raise FitParameterError(f"initial grid must be (Nu, Nv), got {initial!r}")
-    _validate(grid, threshold, initial, plane, max_depth, quantile)
-    if not (isinstance(window, int) and window >= 3):
-        raise FitParameterError(f"window must be an integer >= 3, got {window!r}")
-    if not (isinstance(workers, int) and workers >= 1):
-        raise FitParameterError(f"workers must be an integer >= 1, got {workers!r}")
-    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
-        return _fit(grid, threshold=threshold, initial=initial, plane=plane, max_depth=max_depth, quantile=quantile,
-                    window=window, newton_iterations=newton_iterations, progress=progress, pool=pool, workers=workers)
+    cells: np.ndarray
+    levels: np.ndarray
+    status: np.ndarray
+    nets: np.ndarray
+    state: _Region
+    passes: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _fit(
-    grid: Grid, *, threshold: float, initial: tuple[int, int], plane: str, max_depth: int, quantile: float,
-    window: int, newton_iterations: int, progress: Callable[[LevelStats], None] | None,
-    pool: ThreadPoolExecutor | None, workers: int,
-) -> FitResult:
-    start = time.perf_counter()
-    tol = 1e-3 * threshold if threshold > 0 else 1e-9 * grid.extent()
-    state = _Fitter(grid, plane=plane, radius=window, iterations=newton_iterations)
-    rows_i = _initial_lines(grid.shape[0], initial[0], periodic=False)
-    cols_i = _initial_lines(grid.shape[1], initial[1], periodic=grid.periodic)
-    rr, cc = np.meshgrid(np.arange(initial[0]), np.arange(initial[1]), indexing="ij")
+def _fit_region(
+    grid: Grid, options: FitOptions, scale: float, pool: ThreadPoolExecutor | None, workers: int
+) -> _RegionFit:
+    state = _Region(grid, options, scale)
+    rows, cols = grid.shape
+    nu = min(options.initial[0], rows - 1)
+    nv = min(options.initial[1], cols if grid.periodic else cols - 1)
+    if grid.periodic:
+        nv = max(nv, 2)
+    rows_i = _initial_lines(rows, nu, periodic=False)
+    cols_i = _initial_lines(cols, nv, periodic=grid.periodic)
+    rr, cc = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
     cells = np.stack([rows_i[rr.ravel()], rows_i[rr.ravel() + 1], cols_i[cc.ravel()], cols_i[cc.ravel() + 1]], axis=1)
     levels = np.zeros(len(cells), dtype=np.int64)
-    status = np.full(len(cells), PENDING)
     tested = np.full((len(cells), 4, 4, 3), np.nan)
-    table: list[LevelStats] = []
-    level = 0
+    valid_count = max(int(state.valid.sum()), 1)
+    passes = []
+    first = True
     while True:
         t0 = time.perf_counter()
         new_points = state.add_vertices(cells)
         owner = state.owner_map(cells)
         corners = state.corners(cells)
         state.update_data(cells, levels, corners, owner)
+        if options.stencil == "lsq":
+            state.least_squares(cells, levels, corners, owner)
         hu = (cells[:, 1] - cells[:, 0]).astype(np.float64)
         hv = (cells[:, 3] - cells[:, 2]).astype(np.float64)
         d = state.data
         nets = assemble_nets(corners, d["position"], d["tu"], d["tv"], d["twist"], hu, hv)
-        dirty = np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
-        if len(dirty):
-            stat = state.test(nets, cells, dirty, quantile, tol, pool, workers)
-            ok = np.isnan(stat) | (stat <= threshold)
-            stuck = (hu[dirty] < 2) | (hv[dirty] < 2) | (levels[dirty] >= max_depth)
-            status[dirty] = np.where(ok, ACCEPTED, np.where(stuck, FLAGGED, PENDING))
-            tested[dirty] = nets[dirty]
+        surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
+        dirty = None if first else np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
+        state.measure(surface, dirty, pool, workers)
+        first = False
+        stat = state.leaf_statistic(surface, options.quantile)
+        ok = np.isnan(stat) | (stat <= options.threshold)
+        stuck = (hu < 2) | (hv < 2) | (levels >= options.max_depth)
+        status = np.where(ok, ACCEPTED, np.where(stuck, FLAGGED, PENDING))
+        tested = nets
         err = state.errors[state.valid]
-        stats = LevelStats(
-            level=level,
-            new_points=new_points,
-            accumulated_points=len(state.vkey),
-            squares=len(cells),
-            accepted=int((status == ACCEPTED).sum()),
-            max_error=float(err.max()),
-            rms_error=float(np.sqrt(np.mean(err**2))),
-            seconds=time.perf_counter() - t0,
-        )
-        table.append(stats)
-        if progress is not None:
-            progress(stats)
+        passes.append({
+            "depth": int(levels.max()), "new_points": new_points, "accumulated_points": len(state.vkey),
+            "squares": len(cells), "accepted": int((status == ACCEPTED).sum()), "max_error": float(err.max()),
+            "sumsq": float(np.sum(err**2)), "count": valid_count, "seconds": time.perf_counter() - t0,
+        })  # fmt: skip
         # A failing square cannot improve along an edge pinned to a coarser neighbour's patch
         # (its T-junction vertices follow that patch): split the neighbour too.
         pinned = state.container[corners[status != ACCEPTED].ravel()]
         pinned = np.unique(pinned[pinned >= 0])
-        pinned = pinned[(hu[pinned] >= 2) & (hv[pinned] >= 2) & (levels[pinned] < max_depth)]
+        pinned = pinned[(hu[pinned] >= 2) & (hv[pinned] >= 2) & (levels[pinned] < options.max_depth)]
         split = np.union1d(np.flatnonzero(status == PENDING), pinned)
         if len(split) == 0:
             break
         cells, levels, status, tested = _split(cells, levels, status, tested, split)
-        level += 1
-    surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
-    continuity = measure_continuity(surface)
-    vertices = Vertices(
-        rows=state.vrow, cols=state.vcol, derived=state.derived, **{k: v.copy() for k, v in state.data.items()}
-    )
-    params = {
-        "threshold": float(threshold),
-        "initial": [int(initial[0]), int(initial[1])],
-        "plane": plane,
-        "max_depth": max_depth,
-        "quantile": quantile,
-        "window": window,
-    }
-    return FitResult(
-        surface=surface,
-        grid=grid,
-        status=status,
-        vertices=vertices,
-        levels=table,
-        errors=state.errors,
-        parametric_errors=state.param_errors,
-        continuity=continuity,
-        params=params,
-        seconds=time.perf_counter() - start,
-    )
+    return _RegionFit(cells=cells, levels=levels, status=status, nets=nets, state=state, passes=passes)
 
 
 def _split(
@@ -588,3 +622,287 @@ def _split(
         np.concatenate([status[keep], np.full(len(children), PENDING)]),
         np.concatenate([tested[keep], np.full((len(children), 4, 4, 3), np.nan)]),
     )
+
+
+def _check(grid: Grid, options: FitOptions) -> None:
+    if not isinstance(grid, Grid):
+        raise GridError(f"fit expects a lasersurf.fitting.Grid, got {type(grid).__name__}")
+    nu, nv = options.initial
+    rows, cols = grid.shape
+    col_span = cols if grid.periodic else cols - 1
+    if grid.periodic and nv < 2:
+        raise FitParameterError(f"initial: a periodic grid needs at least 2 initial squares around, got {nv}")
+    if nu > rows - 1 or nv > col_span:
+        raise FitParameterError(
+            f"initial: {nu} x {nv} squares do not fit a {rows} x {cols} grid (at most {rows - 1} x {col_span})"
+        )
+
+
+def fit(
+    grid: Grid,
+    options: FitOptions | None = None,
+    *,
+    progress: Callable[[LevelStats], None] | None = None,
+    workers: int = DEFAULT_WORKERS,
+    **changes: Any,
+) -> FitResult:
+    """Fit adaptive G1 bicubic Bezier patches to a grid (the seed paper's method, per region).
+
+    Parameters
+    ----------
+    grid : Grid
+        ``points : (R, C, 3)`` with NaN holes; rows are the paper's u, columns its v.
+    options : FitOptions, optional
+        Default :class:`FitOptions()`; single fields can be given as keywords
+        (``fit(grid, threshold=0.05)``), which replace those of ``options``.
+    progress : callable, optional
+        Called with each pass's :class:`LevelStats` as it completes.
+    workers : int
+        Threads sharing the distance computation (default: the machine's cores, at most 4); the
+        result does not depend on it.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    GridError
+        No region of the grid can be fitted (every sample rejected).
+    FitParameterError
+        An option out of range.
+    """
+    options = (options or FitOptions()).replace(**changes) if changes else (options or FitOptions())
+    _check(grid, options)
+    if not (isinstance(workers, int) and workers >= 1):
+        raise FitParameterError(f"workers: expected an integer >= 1, got {workers!r}")
+    start = time.perf_counter()
+    seg = segment(
+        grid, jump=options.jump if options.cuts else np.inf, fold_deg=options.fold_deg if options.cuts else 180.0,
+        min_region=options.min_region if options.cuts else 1,
+    )
+    if seg.regions == 0:
+        raise GridError(
+            f"no region of the {grid.shape[0]} x {grid.shape[1]} grid can be fitted: all {grid.valid_count} samples "
+            f"were rejected (cuts at {seg.cut_edges} edges leave no region of {options.min_region} samples and "
+            f"{MIN_SAMPLES} x {MIN_SAMPLES} extent; try a larger --jump or a smaller min_region)"
+        )
+    scale = grid.extent()
+    fits: list[tuple[int, _RegionFit, tuple[int, int]]] = []
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        for k in range(seg.regions):
+            sub, offset = _region_grid(grid, seg, k)
+            fits.append((k, _fit_region(sub, options, scale, pool, workers), offset))
+        surface, leaf_info, vertices = _emit(grid, seg, fits, options)
+        seg = seg.with_trimmed(~_touches_own_patch(surface, seg))
+        rr, cc = np.nonzero(grid.valid)
+        closest = measure_distances(surface, grid.points[rr, cc], rr, cc, scale=scale, pool=pool, workers=workers)
+    errors = np.full(grid.shape, np.nan)
+    parametric = np.full(grid.shape, np.nan)
+    converged = np.zeros(grid.shape, dtype=bool)
+    errors[rr, cc] = closest.distance
+    parametric[rr, cc] = closest.parametric
+    converged[rr, cc] = closest.converged
+    passes = _combine_passes(fits)
+    if progress is not None:
+        for row in passes:
+            progress(row)
+    return FitResult(
+        surface=surface,
+        grid=grid,
+        segmentation=seg,
+        leaf_cells=leaf_info["cells"],
+        leaf_nets=leaf_info["nets"],
+        status=leaf_info["status"],
+        leaf_levels=leaf_info["levels"],
+        leaf_regions=leaf_info["regions"],
+        patch_leaf=leaf_info["patch_leaf"],
+        vertices=vertices,
+        levels=_by_depth(passes),
+        passes=passes,
+        errors=errors,
+        parametric_errors=parametric,
+        converged=converged,
+        continuity=measure_continuity(surface),
+        options=options,
+        seconds=time.perf_counter() - start,
+    )
+
+
+def _touches_own_patch(surface: BezierSurface, seg: Segmentation) -> np.ndarray:
+    """``(R, C) bool``: samples with an emitted patch of their own region on a cell they are a corner of."""
+    rows, cols = seg.labels.shape
+    ncells = surface.cell_columns
+    region_of_cell = np.where(surface.owner >= 0, surface.regions[np.maximum(surface.owner, 0)], -1)
+    out = np.zeros((rows, cols), dtype=bool)
+    r = np.arange(rows)[:, None]
+    c = np.arange(cols)[None, :]
+    for dr in (0, -1):
+        for dc in (0, -1):
+            rr = r + dr
+            cc = np.mod(c + dc, cols) if surface.periodic else c + dc
+            ok = (rr >= 0) & (rr < rows - 1) & (cc >= 0) & (cc < ncells)
+            cell = region_of_cell[np.clip(rr, 0, rows - 2), np.clip(cc, 0, ncells - 1)]
+            out |= ok & (cell == seg.labels) & (seg.labels >= 0)
+    return out
+
+
+def _region_grid(grid: Grid, seg: Segmentation, region: int) -> tuple[Grid, tuple[int, int]]:
+    """The region's own grid (its bounding box, other samples NaN) and its offset in the grid.
+
+    On a periodic grid a region spanning every column is periodic itself; one that does not is
+    cut open at its widest gap of columns, so it may cross the seam.
+    """
+    rows, cols = grid.shape
+    mine = seg.labels == region
+    r_any = np.flatnonzero(mine.any(axis=1))
+    c_any = mine.any(axis=0)
+    r0, r1 = int(r_any[0]), int(r_any[-1]) + 1
+    if grid.periodic and c_any.all():
+        c0, width, periodic = 0, cols, True
+    elif grid.periodic:
+        c0, width = circular_span(c_any)
+        periodic = False
+    else:
+        c_idx = np.flatnonzero(c_any)
+        c0, width, periodic = int(c_idx[0]), int(c_idx[-1]) - int(c_idx[0]) + 1, False
+    take_c = np.mod(c0 + np.arange(width), cols)
+    pts = grid.points[r0:r1][:, take_c]
+    pts = np.where(mine[r0:r1][:, take_c][..., None], pts, np.nan)
+    return Grid(pts, periodic=periodic, units=grid.units), (r0, c0)
+
+
+def _emit(
+    grid: Grid, seg: Segmentation, fits: list[tuple[int, _RegionFit, tuple[int, int]]], options: FitOptions
+) -> tuple[BezierSurface, dict[str, np.ndarray], Vertices]:
+    """Trim every region to its coverage, in global cells, orient; gather leaves and vertices."""
+    _, cols = grid.shape
+    nets, cells, levels, regions, patch_leaf = [], [], [], [], []
+    leaf_cells, leaf_nets, leaf_status, leaf_levels, leaf_regions = [], [], [], [], []
+    vert: dict[str, list[np.ndarray]] = {k: [] for k in ("rows", "cols", "region", "derived", *_DATA)}
+    base = 0
+    data = data_triangles(grid, seg)
+    # straying: farther from the data's triangles than drift thresholds, and than a sample spacing
+    # (the triangles are chords: a true surface may bulge off them by a fraction of a spacing)
+    v, t = data
+    spacing = float(np.median(np.linalg.norm(v[t[:, 1]] - v[t[:, 0]], axis=1))) if len(t) else 0.0
+    tolerance = max(options.drift * options.threshold, spacing)
+    for k, rf, (r0, c0) in fits:
+        g = rf.cells.copy()
+        g[:, :2] += r0
+        g[:, 2:] += c0
+        if grid.periodic:
+            wrap = np.floor_divide(g[:, 2], cols) * cols
+            g[:, 2] -= wrap
+            g[:, 3] -= wrap
+        coverage = bridged_coverage(seg.cell_region, seg.cell_cut, k, options.bridge, periodic=grid.periodic)
+        whole = BezierSurface(rf.nets, g, rf.levels, grid.shape, grid.periodic, grid.units)
+        coverage &= ~stray_cells(whole, coverage, *data, tolerance)
+        piece = trim(rf.nets, g, coverage, periodic=grid.periodic)
+        nets.append(piece.nets)
+        cells.append(piece.cells)
+        levels.append(rf.levels[piece.leaf])
+        regions.append(np.full(len(piece.leaf), k))
+        patch_leaf.append(piece.leaf + base)
+        leaf_cells.append(g)
+        leaf_nets.append(rf.nets)
+        leaf_status.append(rf.status)
+        leaf_levels.append(rf.levels)
+        leaf_regions.append(np.full(len(g), k))
+        base += len(g)
+        st = rf.state
+        vert["rows"].append(st.vrow + r0)
+        vc = st.vcol + c0
+        vert["cols"].append(np.mod(vc, cols) if grid.periodic else vc)
+        vert["region"].append(np.full(len(st.vrow), k))
+        vert["derived"].append(st.derived)
+        for name in _DATA:
+            vert[name].append(st.data[name])
+    surface = BezierSurface(
+        np.concatenate(nets), np.concatenate(cells), np.concatenate(levels), grid.shape, grid.periodic, grid.units,
+        regions=np.concatenate(regions),
+    )
+    surface = orient(surface, grid)
+    info = {
+        "cells": np.concatenate(leaf_cells), "nets": np.concatenate(leaf_nets), "status": np.concatenate(leaf_status),
+        "levels": np.concatenate(leaf_levels), "regions": np.concatenate(leaf_regions),
+        "patch_leaf": np.concatenate(patch_leaf),
+    }  # fmt: skip
+    vertices = Vertices(**{name: np.concatenate(parts) for name, parts in vert.items()})
+    return surface, info, vertices
+
+
+_DATA = ("position", "normal", "tu", "tv", "twist")
+
+
+def orient(surface: BezierSurface, grid: Grid) -> BezierSurface:
+    """The surface with its ``orientation`` set so that its normals point out of the object.
+
+    When the grid knows where each column was seen from (``viewpoints``), out is, for each region,
+    the side facing the sensor: the flux of ``viewpoint - p`` through the region's patches is
+    positive. A turntable scan of an object that is not star-shaped has regions seen the other
+    way round in grid parameters (the inner side of a leg, the far wall behind a rim), so each
+    region gets its own. Without viewpoints (a range image file), out is, for the whole surface,
+    the side that makes the flux of ``p - c`` positive, ``c`` the centroid of the samples: for a
+    closed surface that flux is three times the enclosed volume (the divergence theorem),
+    whatever the shape; a tube open at both ends or a range image's sheet seen from its scanner
+    (bulging towards it) keeps its sign. Fluxes are integrated with 3 x 3 Gauss points per patch
+    on ``X_col x X_row``.
+    """
+    count = surface.patch_count
+    if count == 0:
+        return surface
+    g = np.array([0.5 - np.sqrt(0.15), 0.5, 0.5 + np.sqrt(0.15)])
+    w = np.array([5.0, 8.0, 5.0]) / 18.0
+    gu, gv = np.meshgrid(g, g, indexing="ij")
+    gw = np.tile(np.outer(w, w).ravel(), count)
+    p = np.repeat(np.arange(count), 9)
+    q, qu, qv = surface.evaluate(p, np.tile(gu.ravel(), count), np.tile(gv.ravel(), count), order=1)
+    normal = np.cross(qv, qu) * gw[:, None]
+    if grid.viewpoints is not None:
+        r0, r1, c0, c1 = surface.cells[p].T
+        col = np.mod(np.rint(c0 + np.tile(gv.ravel(), count) * (c1 - c0)).astype(np.int64), grid.shape[1])
+        flux = np.einsum("nk,nk->n", normal, grid.viewpoints[col] - q)
+        per_region = np.bincount(surface.regions[p], weights=flux, minlength=int(surface.regions.max()) + 1)
+        orientation = np.where(per_region[surface.regions] >= 0, 1, -1)
+    else:
+        centre = grid.points[grid.valid].mean(axis=0)
+        flux = float(np.einsum("nk,nk->n", normal, q - centre).sum())
+        orientation = 1 if flux >= 0 else -1
+    return BezierSurface(
+        surface.control_nets, surface.cells, surface.levels, surface.grid_shape, surface.periodic, surface.units,
+        regions=surface.regions, orientation=orientation,
+    )
+
+
+def _combine_passes(fits: list[tuple[int, _RegionFit, tuple[int, int]]]) -> list[LevelStats]:
+    """Per pass, all regions together (a region that has finished keeps its last state)."""
+    count = max(len(rf.passes) for _, rf, _ in fits)
+    out = []
+    for p in range(count):
+        rows = [rf.passes[min(p, len(rf.passes) - 1)] for _, rf, _ in fits]
+        fresh = [rf.passes[p] for _, rf, _ in fits if p < len(rf.passes)]
+        sumsq = sum(r["sumsq"] for r in rows)
+        n = sum(r["count"] for r in rows)
+        out.append(LevelStats(
+            level=p, depth=max(r["depth"] for r in rows), new_points=sum(r["new_points"] for r in fresh),
+            accumulated_points=sum(r["accumulated_points"] for r in rows), squares=sum(r["squares"] for r in rows),
+            accepted=sum(r["accepted"] for r in rows), max_error=max(r["max_error"] for r in rows),
+            rms_error=float(np.sqrt(sumsq / max(n, 1))), seconds=sum(r["seconds"] for r in fresh),
+        ))  # fmt: skip
+    return out
+
+
+def _by_depth(passes: list[LevelStats]) -> list[LevelStats]:
+    """The paper's Table I: one row per subdivision depth (the last pass at that depth)."""
+    out: list[LevelStats] = []
+    for row in passes:
+        if out and out[-1].depth == row.depth:
+            prev = out[-1]
+            out[-1] = LevelStats(**{
+                **asdict(row), "level": row.depth, "new_points": prev.new_points + row.new_points,
+                "seconds": prev.seconds + row.seconds,
+            })  # fmt: skip
+        else:
+            out.append(LevelStats(**{**asdict(row), "level": row.depth}))
+    return out

@@ -1,4 +1,8 @@
-"""Measured continuity of a patch surface: positional gaps and normal angles across every edge."""
+"""Measured continuity of a patch surface: positional gaps and normal angles across every edge.
+
+Only edges between two patches of the same region are measured: the cuts between regions are
+discontinuities by design, and the borders of a trimmed surface have nothing across them.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ class Continuity:
     max_angle_deg : float
         Largest angle between the two sides' normals (G1 defect), degrees.
     edges : int
-        Interior patch edges sampled (T-junction edges included).
+        Patch sides sampled (a patch's first-row and first-column sides with a patch of its
+        region across; T-junction edges included).
     samples : int
         Points compared.
     degenerate : int
@@ -86,6 +91,9 @@ def measure_continuity(surface: BezierSurface, *, samples_per_edge: int = 17) ->
     else:
         cell_c = np.where(side_top, np.minimum(np.floor(cols), ncols - 2), cols - 1).astype(np.int64)
     other = surface.owner[cell_r, cell_c]
+    joined = (other >= 0) & (surface.regions[np.maximum(other, 0)] == surface.regions[pid])
+    pid, other, rows, cols, side_top = pid[joined], other[joined], rows[joined], cols[joined], side_top[joined]
+    q1, u1, v1 = q1[joined], u1[joined], v1[joined]
     o0, o1, oc0, oc1 = surface.cells[other].T
     ou = np.clip((rows - o0) / (o1 - o0), 0.0, 1.0)
     if surface.periodic:
@@ -108,7 +116,7 @@ def measure_continuity(surface: BezierSurface, *, samples_per_edge: int = 17) ->
     return Continuity(
         max_gap=float(gap.max()) if len(gap) else 0.0,
         max_angle_deg=float(angle.max()) if len(angle) else 0.0,
-        edges=len(top) + len(left),
+        edges=len(np.unique(pid * 2 + side_top)) if len(pid) else 0,
         samples=len(gap),
         degenerate=int((~good).sum()),
     )

@@ -32,6 +32,9 @@ class Grid:
         Turntable angle of each column, degrees.
     heights : (R,) float, optional
         Nominal height of each row.
+    viewpoints : (C, 3) float, optional
+        Where the sensor was when it saw each column (a turntable scan's camera centre in the
+        object frame at that column's angle): the side the surface was seen from is its outside.
     """
 
     points: np.ndarray
@@ -39,6 +42,7 @@ class Grid:
     units: str = "mm"
     angles: np.ndarray | None = field(default=None)
     heights: np.ndarray | None = field(default=None)
+    viewpoints: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points)
@@ -67,13 +71,13 @@ class Grid:
         pts.setflags(write=False)
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "periodic", bool(self.periodic))
-        for name, length in (("angles", cols), ("heights", rows)):
+        for name, shape in (("angles", (cols,)), ("heights", (rows,)), ("viewpoints", (cols, 3))):
             value = getattr(self, name)
             if value is None:
                 continue
             arr = np.array(value, dtype=np.float64, copy=True)
-            if arr.shape != (length,) or not np.isfinite(arr).all():
-                raise GridError(f"{name} must be {length} finite numbers, got shape {arr.shape}")
+            if arr.shape != shape or not np.isfinite(arr).all():
+                raise GridError(f"{name} must be finite numbers of shape {shape}, got shape {arr.shape}")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 

@@ -2,7 +2,8 @@
 
 ``.npz``
     Arrays ``points`` (R, C, 3) float (NaN where there is no sample) and ``periodic`` (0-d bool);
-    optional ``units`` (0-d str), ``angles`` (C,) and ``heights`` (R,). Read without pickles, with
+    optional ``units`` (0-d str), ``angles`` (C,), ``heights`` (R,) and ``viewpoints`` (C, 3).
+    Read without pickles, with
     every member's declared size checked against the archive before anything is allocated.
 
 Range-grid PLY (the Stanford 3D Scanning Repository's range images)
@@ -140,7 +141,7 @@ def _make_grid(path: Path, **kwargs) -> Grid:
 
 # -- npz ---------------------------------------------------------------------------------------
 
-NPZ_ARRAYS = ("points", "periodic", "units", "angles", "heights")
+NPZ_ARRAYS = ("points", "periodic", "units", "angles", "heights", "viewpoints")
 
 
 def _read_npz(path: Path, units: str | None) -> Grid:
@@ -183,6 +184,7 @@ def _read_npz(path: Path, units: str | None) -> Grid:
         units=units or file_units,
         angles=arrays.get("angles"),
         heights=arrays.get("heights"),
+        viewpoints=arrays.get("viewpoints"),
     )
 
 
@@ -234,6 +236,8 @@ def _write_npz(grid: Grid, path: Path) -> None:
         arrays["angles"] = np.asarray(grid.angles, dtype=np.float64)
     if grid.heights is not None:
         arrays["heights"] = np.asarray(grid.heights, dtype=np.float64)
+    if grid.viewpoints is not None:
+        arrays["viewpoints"] = np.asarray(grid.viewpoints, dtype=np.float64)
     with atomic_write(path) as fh:
         np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as its allow_pickle
 

@@ -146,7 +146,7 @@ def vertex_data(
     normal_eq = np.einsum("vk,kab->vab", w, outer) + 1e-9 * np.eye(len(terms))
     rhs = np.einsum("vk,ka,vkd->vad", w, design, x)
     coef = np.linalg.solve(normal_eq, rhs)  # (V, 6, 3)
-    tu, tv = coef[:, 1], coef[:, 2]
+    tu, tv, twist = coef[:, 1], coef[:, 2], coef[:, 4]
 
     wsum = w.sum(axis=1, keepdims=True)
     if plane == "tls":
@@ -174,7 +174,7 @@ def vertex_data(
     position = np.where(valid[rows, cols][:, None], points[rows, cols], coef[:, 0])
     if poles is not None:
         tv[poles[rows]] = 0.0  # a collapsed row (a pole): the surface must not move along it
-    return position, normal, tu, tv
+    return position, normal, tu, tv, twist
 
 
 def collapsed_rows(points: np.ndarray, valid: np.ndarray, *, rtol: float = 1e-9) -> np.ndarray:

@@ -1,12 +1,13 @@
-"""Writers for a fitted surface: JSON control nets, OBJ free-form Bezier, triangle meshes, a preview.
+"""Writers for a fitted surface: JSON control nets, OBJ free-form Bezier, triangle meshes.
 
 All writes are atomic: a temporary file in the target's folder, renamed over it when complete.
 
 OBJ orientation: the OBJ spec puts a surface's front on the side where its ``u`` increases to the
-right and ``v`` upwards, and lists the ``surf`` control points with ``u`` varying fastest. Here the
-OBJ ``u`` runs along grid columns (turntable angle) and the OBJ ``v`` along grid rows (height), so
-on a turntable grid (rows going up, angles counter-clockwise seen from above) the front faces out
-of the object. The surface itself is the same: OBJ ``S(s, t)`` is ``evaluate(patch, u=t, v=s)``.
+right and ``v`` upwards (the normal ``S_s x S_t``), and lists the ``surf`` control points with
+``u`` varying fastest. The front is the outside (the surface's ``orientation``): when that is
+``X_col x X_row`` the OBJ ``u`` runs along grid columns and ``v`` along grid rows
+(``S(s, t) = evaluate(patch, u=t, v=s)``), otherwise the other way round
+(``S(s, t) = evaluate(patch, u=s, v=t)``). The surface itself is the same either way.
 """
 
 from __future__ import annotations
@@ -24,11 +25,8 @@ from lasersurf.fitting.errors import FittingError
 PathLike = str | os.PathLike[str]
 
 SURFACE_FORMAT = "lasersurf.bezier_surface"
-SURFACE_VERSION = 1
+SURFACE_VERSION = 2
 MESH_SUFFIXES = (".ply", ".stl", ".obj")
-#: Largest tessellation lattice side drawn in the preview (keeps matplotlib 3-D fast).
-PREVIEW_LATTICE = 64
-PREVIEW_CLOUD_POINTS = 20_000
 
 
 class SurfaceIOError(FittingError, ValueError):
@@ -48,6 +46,9 @@ class SurfaceLike(Protocol):
     def levels(self) -> np.ndarray: ...
 
     @property
+    def regions(self) -> np.ndarray: ...
+
+    @property
     def grid_shape(self) -> tuple[int, int]: ...
 
     @property
@@ -56,7 +57,8 @@ class SurfaceLike(Protocol):
     @property
     def units(self) -> str: ...
 
-    def tessellate(self, *, step: float = 1.0, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]: ...
+    @property
+    def orientation(self) -> np.ndarray: ...
 
 
 # -- JSON --------------------------------------------------------------------------------------
@@ -65,11 +67,13 @@ class SurfaceLike(Protocol):
 def write_surface_json(surface: SurfaceLike, path: PathLike, *, extra: dict[str, Any] | None = None) -> None:
     """Write the patches' control nets and cells as JSON.
 
-    The document: ``{"format": "lasersurf.bezier_surface", "version": 1, "units", "periodic",
-    "grid_shape": [R, C], "degree": [3, 3], "patches": [{"cell": [r0, r1, c0, c1], "level",
-    "control_net": 4 x 4 x [x, y, z]}, ...], "extra": {...}}``; ``control_net[a][b]`` has ``a``
-    along grid rows (u) and ``b`` along grid columns (v). Floats are written exactly (shortest
-    round-tripping repr).
+    The document: ``{"format": "lasersurf.bezier_surface", "version": 2, "units", "periodic",
+    "grid_shape": [R, C], "degree": [3, 3], "orientation": 1 | -1, "patches": [{"cell": [r0, r1,
+    c0, c1], "level", "region", "control_net": 4 x 4 x [x, y, z]}, ...], "extra": {...}}``;
+    ``control_net[a][b]`` has ``a`` along grid rows (u) and ``b`` along grid columns (v); the
+    outward normal is ``orientation * (Q_v x Q_u)``. Only the patches over the data are stored (a
+    trimmed surface need not cover its grid); patches of different regions are separate sheets.
+    Floats are written exactly (shortest round-tripping repr).
 
     Parameters
     ----------
@@ -79,6 +83,7 @@ def write_surface_json(surface: SurfaceLike, path: PathLike, *, extra: dict[str,
         JSON-serialisable additions (numpy scalars and arrays are converted), stored under "extra".
     """
     nets, cells, levels = _surface_arrays(surface)
+    regions = np.asarray(surface.regions, dtype=np.int64)
     doc: dict[str, Any] = {
         "format": SURFACE_FORMAT,
         "version": SURFACE_VERSION,
@@ -87,8 +92,10 @@ def write_surface_json(surface: SurfaceLike, path: PathLike, *, extra: dict[str,
         "grid_shape": [int(n) for n in surface.grid_shape],
         "degree": [3, 3],
         "patches": [
-            {"cell": cell, "level": level, "control_net": net}
-            for cell, level, net in zip(cells.tolist(), levels.tolist(), nets.tolist())
+            {"cell": cell, "level": level, "region": region, "orientation": side, "control_net": net}
+            for cell, level, region, side, net in zip(
+                cells.tolist(), levels.tolist(), regions.tolist(), np.asarray(surface.orientation).tolist(), nets.tolist()
+            )
         ],
     }
     if extra is not None:
@@ -109,8 +116,9 @@ def read_surface_json(path: PathLike) -> dict[str, Any]:
     -------
     dict
         ``format``, ``version``, ``units`` (str), ``periodic`` (bool), ``grid_shape`` (tuple),
-        ``control_nets (P, 4, 4, 3) float``, ``cells (P, 4) int64``, ``levels (P,) int64`` and
-        ``extra`` (dict, empty when absent): the BezierSurface fields plus the document's own.
+        ``orientation (P,) int64``, ``control_nets (P, 4, 4, 3) float``, ``cells (P, 4) int64``,
+        ``levels (P,) int64``, ``regions (P,) int64`` and ``extra`` (dict, empty when absent): the
+        BezierSurface fields plus the document's own.
 
     Raises
     ------
@@ -138,6 +146,11 @@ def read_surface_json(path: PathLike) -> dict[str, Any]:
         nets = np.array([p["control_net"] for p in patches], dtype=np.float64).reshape(-1, 4, 4, 3)
         cells = np.array([p["cell"] for p in patches], dtype=np.int64).reshape(-1, 4)
         levels = np.array([p["level"] for p in patches], dtype=np.int64).reshape(-1)
+        regions = np.array([p["region"] for p in patches], dtype=np.int64).reshape(-1)
+        sides = [p["orientation"] for p in patches]
+        if not all(side in (1, -1) and not isinstance(side, bool) for side in sides):
+            raise ValueError("each patch's orientation must be 1 or -1")
+        orientation = np.array(sides, dtype=np.int64).reshape(-1)
         grid_shape = tuple(int(n) for n in doc["grid_shape"])
         if len(grid_shape) != 2 or len(nets) != len(patches) or len(cells) != len(patches):
             raise ValueError("grid_shape must be [R, C]; each patch needs a 4 x 4 x 3 control_net and a 4-int cell")
@@ -154,6 +167,8 @@ def read_surface_json(path: PathLike) -> dict[str, Any]:
         "control_nets": nets,
         "cells": cells,
         "levels": levels,
+        "regions": regions,
+        "orientation": orientation,
         "extra": doc.get("extra", {}),
     }
 
@@ -181,11 +196,14 @@ def write_surface_obj(surface: SurfaceLike, path: PathLike) -> None:
         parm v 0.0 1.0
         end
 
-    with OBJ ``u`` along grid columns and ``v`` along grid rows (see the module docstring).
+    with the front outside (see the module docstring).
     """
     nets, cells, levels = _surface_arrays(surface)
-    # OBJ u (fastest) = grid columns = net's second index b, so net[a, b] in C order is OBJ order
-    flat = nets.reshape(-1, 3)
+    along_columns = np.asarray(surface.orientation) == 1
+    # OBJ u (fastest) along grid columns = the net's second index b: net[a, b] in C order is OBJ
+    # order; along rows: the transposed net
+    obj_nets = np.where(along_columns[:, None, None, None], nets, np.swapaxes(nets, 1, 2))
+    flat = obj_nets.reshape(-1, 3)
     unique, inverse = np.unique(flat, axis=0, return_inverse=True)
     refs = inverse.reshape(len(nets), 16) + 1
     rows, cols = surface.grid_shape
@@ -193,7 +211,8 @@ def write_surface_obj(surface: SurfaceLike, path: PathLike) -> None:
         "# lasersurf bicubic Bezier surface (fitting.surface_io)",
         f"# units {surface.units}; grid {rows} x {cols}, periodic {str(bool(surface.periodic)).lower()}; "
         f"{len(nets)} patches",
-        "# OBJ u runs along grid columns, v along grid rows",
+        "# OBJ u runs along grid columns and v along grid rows, or the other way round (see each "
+        "patch): the front faces out",
         "o lasersurf_surface",
     ]
     body = []
@@ -201,7 +220,8 @@ def write_surface_obj(surface: SurfaceLike, path: PathLike) -> None:
     for k, line in enumerate(ref_text):
         r0, r1, c0, c1 = cells[k]
         body.append(
-            f"# patch {k}: rows {r0}-{r1}, columns {c0}-{c1}, level {levels[k]}\n"
+            f"# patch {k}: rows {r0}-{r1}, columns {c0}-{c1}, level {levels[k]}, region {surface.regions[k]}, "
+            f"OBJ u along grid {'columns' if along_columns[k] else 'rows'}\n"
             "cstype bezier\ndeg 3 3\n"
             f"surf 0.0 1.0 0.0 1.0 {line}\n"
             "parm u 0.0 1.0\nparm v 0.0 1.0\nend"
@@ -341,157 +361,6 @@ def _lines(keyword: str, values: np.ndarray) -> str:
         return ""
     text = np.asarray(values, dtype=np.float64).astype(str)  # shortest round-tripping repr
     return "".join(f"{keyword} {line}\n" for line in _join_columns(text))
-
-
-# -- preview -----------------------------------------------------------------------------------
-
-
-def write_preview(
-    surface: SurfaceLike, path: PathLike, *, grid=None, title: str | None = None, cloud: np.ndarray | None = None
-) -> None:
-    """A PNG like the seed paper's Fig. 6/7: the control mosaic beside the shaded surface.
-
-    Left: every patch's cell drawn as a rectangle in (column, row) grid-index space, coloured by its
-    subdivision level (row 0 at the bottom), over the grid's sample footprint when ``grid`` is
-    given. Right: the surface tessellated on a lattice of at most ~64 x 64 vertices (only over the
-    data footprint when ``grid`` is given), shaded with a light source, turned so that the grid's
-    rows (height) go up and seen from the front (see :func:`_preview_view`). Rendered with the Agg
-    backend, no screen needed.
-
-    Parameters
-    ----------
-    surface : BezierSurface
-    path : path-like
-        ``.png`` file.
-    grid : Grid, optional
-        The fitted grid, for the footprint.
-    title : str, optional
-    cloud : (N, 3) float, optional
-        A scanned point cloud, shown in a third panel (at most 20 000 points, evenly picked).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import PolyCollection
-    from matplotlib.colors import LightSource
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Patch
-
-    nets, cells, levels = _surface_arrays(surface)
-    rows, cols = surface.grid_shape
-    valid = None
-    if grid is not None:
-        valid = np.asarray(grid.valid)
-        if valid.shape != (rows, cols):
-            raise SurfaceIOError(f"{path}: grid shape {valid.shape} does not match the surface's {(rows, cols)}")
-
-    panels = 2 if cloud is None else 3
-    fig = Figure(figsize=(6.5 * panels, 6), dpi=100)
-    FigureCanvasAgg(fig)
-    mosaic = fig.add_subplot(1, panels, 1)
-    if valid is not None:
-        mosaic.imshow(
-            valid, origin="lower", cmap="Greys", vmin=0, vmax=3, extent=(-0.5, cols - 0.5, -0.5, rows - 0.5),
-            interpolation="nearest", aspect="auto",
-        )  # fmt: skip
-    top = int(levels.max()) if len(levels) else 0
-    cmap = _level_colours(top)
-    r0, r1, c0, c1 = cells.T.astype(np.float64)
-    quads = np.stack([np.stack(corner, axis=1) for corner in ((c0, r0), (c1, r0), (c1, r1), (c0, r1))], axis=1)
-    mosaic.add_collection(
-        PolyCollection(
-            quads,  # type: ignore[arg-type]  # matplotlib's stubs miss an (N, 4, 2) array of polygons
-            facecolors=cmap[levels], edgecolors="black", alpha=0.55,
-            linewidths=float(np.clip(20.0 / np.sqrt(len(cells)), 0.1, 0.6)),
-        )  # fmt: skip
-    )
-    mosaic.set_xlim(-0.5, (cols if surface.periodic else cols - 1) + 0.5)
-    mosaic.set_ylim(-0.5, rows - 0.5)
-    mosaic.set_xlabel("grid column (turntable angle, v)")
-    mosaic.set_ylabel("grid row (height, u)")
-    counts = np.bincount(levels, minlength=top + 1)
-    mosaic.legend(
-        handles=[Patch(facecolor=cmap[k], edgecolor="black", label=f"level {k}: {counts[k]}") for k in range(top + 1)],
-        loc="upper right", fontsize=8, framealpha=0.85,
-    )  # fmt: skip
-    mosaic.set_title(f"control mosaic: {len(cells)} patches")
-
-    shaded = fig.add_subplot(1, panels, 2, projection="3d")
-    step = max(1.0, max(rows, cols) / PREVIEW_LATTICE)
-    vertices, triangles = surface.tessellate(step=step, valid=valid)
-    if len(triangles):
-        rotation, elev, azim = _preview_view(nets)
-        x, y, z = ((vertices - vertices.mean(axis=0)) @ rotation.T).T
-        shaded.plot_trisurf(
-            x, y, z, triangles=triangles, color="#b0c4de", shade=True, lightsource=LightSource(azdeg=315, altdeg=35),
-            linewidth=0, antialiased=False,
-        )  # fmt: skip
-        span = np.ptp(np.stack([x, y, z]), axis=1)
-        shaded.set_box_aspect(np.maximum(span, 1e-3 * span.max()))
-        shaded.view_init(elev=elev, azim=azim)
-    else:
-        shaded.text2D(0.5, 0.5, "no triangles over the data", ha="center", transform=shaded.transAxes)
-    for axis in "xyz":
-        getattr(shaded, f"set_{axis}label")(surface.units)
-    shaded.set_title("shaded surface (grid rows upwards)")
-    if cloud is not None:
-        points = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
-        points = points[:: max(1, len(points) // PREVIEW_CLOUD_POINTS)]
-        view = fig.add_subplot(1, panels, 3, projection="3d")
-        if len(points):
-            rotation, elev, azim = _preview_view(nets)
-            x, y, z = ((points - points.mean(axis=0)) @ rotation.T).T
-            view.scatter(x, y, z, s=0.3, c=z, cmap="viridis", depthshade=False)
-            span = np.ptp(np.stack([x, y, z]), axis=1)
-            view.set_box_aspect(np.maximum(span, 1e-3 * span.max()))
-            view.view_init(elev=elev, azim=azim)
-        view.set_title(f"scanned cloud: {len(np.asarray(cloud).reshape(-1, 3))} points")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    with atomic_write(path) as fh:
-        fig.savefig(fh, format="png")
-
-
-def _preview_view(nets: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Rotation putting the grid's row direction (height) up, and a camera facing the front.
-
-    Returns
-    -------
-    rotation : (3, 3) float
-        Maps the mean row direction (``u``, from the control nets) onto ``+z``.
-    elev, azim : float
-        matplotlib view angles (degrees): looking at the mean front normal ``S_v x S_u`` (the OBJ
-        front) when the surface is open enough to have one, else a default three-quarter view.
-    """
-    su = (nets[:, 3] - nets[:, 0]).mean(axis=1)  # (P, 3): along rows
-    sv = (nets[:, :, 3] - nets[:, :, 0]).mean(axis=1)  # along columns
-    up = su.sum(axis=0)
-    norm = np.linalg.norm(up)
-    rotation = np.eye(3) if norm == 0 else _rotation_onto(up / norm, np.array([0.0, 0.0, 1.0]))
-    front = np.cross(sv, su)
-    total = front.sum(axis=0)
-    if np.linalg.norm(total) < 0.3 * np.linalg.norm(front, axis=1).sum():
-        return rotation, 20.0, -60.0
-    d = rotation @ (total / np.linalg.norm(total))
-    elev = float(np.clip(np.degrees(np.arcsin(np.clip(d[2], -1, 1))) + 20.0, -60.0, 60.0))
-    return rotation, elev, float(np.degrees(np.arctan2(d[1], d[0])))
-
-
-def _rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(3, 3)`` rotation taking unit vector ``a`` onto unit vector ``b`` (Rodrigues)."""
-    v, c = np.cross(a, b), float(np.dot(a, b))
-    if c < -1 + 1e-12:  # opposite: half a turn about any axis perpendicular to a
-        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + k + k @ k / (1 + c)
-
-
-def _level_colours(top: int) -> np.ndarray:
-    """``(top + 1, 4)`` RGBA: one distinct colour per subdivision level."""
-    from matplotlib import colormaps
-
-    return colormaps["viridis"](np.linspace(0.0, 0.9, top + 1))
 
 
 def _surface_arrays(surface: SurfaceLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

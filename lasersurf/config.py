@@ -8,7 +8,7 @@ A file may hold any of these tables (defaults apply to the rest)::
     [detection]        triangulation.laser_line.DetectionConfig
     [crop]             triangulation.triangulate.Cylinder (diameter, height, z_min)
     [reconstruction]   heights, mask_to_crop
-    [fit]              threshold, initial, plane, max_depth, quantile
+    [fit]              fitting.options.FitOptions
     [simulation]       preset, object, object_size_mm, noise, seed
 
 An unknown table or key, a wrong type or a value out of range is a :class:`ConfigError` naming
@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.fitting.options import FitOptions
 from lasersurf.loader import dump, limits, load
 from lasersurf.triangulation.laser_line import DetectionConfig
 from lasersurf.triangulation.triangulate import Cylinder
@@ -61,15 +62,6 @@ class ReconstructionOptions:
 
 
 @dataclass(frozen=True)
-class FitConfig:
-    threshold: float = field(default=0.1, metadata=limits(1e-9, 1e6))
-    initial: tuple[int, int] = field(default=(3, 6), metadata=limits(1, 1000))
-    plane: str = field(default="tls", metadata=limits(choices=("tls", "paper")))
-    max_depth: int = field(default=8, metadata=limits(0, 30))
-    quantile: float = field(default=1.0, metadata=limits(1e-6, 1.0))
-
-
-@dataclass(frozen=True)
 class SimulationConfig:
     preset: str = field(default="ciclop", metadata=limits(choices=("ciclop", "ciclop_small")))
     object: str = "vase"
@@ -88,7 +80,7 @@ class ScannerConfig:
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     crop: Cylinder = field(default_factory=Cylinder)
     reconstruction: ReconstructionOptions = field(default_factory=ReconstructionOptions)
-    fit: FitConfig = field(default_factory=FitConfig)
+    fit: FitOptions = field(default_factory=FitOptions)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
 
     def to_dict(self) -> dict[str, Any]:
@@ -120,7 +112,7 @@ SECTIONS: dict[str, type] = {
     "detection": DetectionConfig,
     "crop": Cylinder,
     "reconstruction": ReconstructionOptions,
-    "fit": FitConfig,
+    "fit": FitOptions,
     "simulation": SimulationConfig,
 }
 

@@ -1,7 +1,8 @@
 """Wiring of the fitting stage: read a grid, fit it, write the outputs a user opens.
 
 Outputs in ``OUTDIR``: ``surface.json``, ``surface.obj`` (OBJ free-form Bezier, as Rhino reads
-it), ``mesh.<fmt>`` (tessellated, trimmed to the data), ``preview.png`` and ``report.json``.
+it), ``mesh.<fmt>`` (tessellated, trimmed to the data, or closed with ``close``), ``preview.png``,
+``surface.step`` (with ``step_file``) and ``report.json``.
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from lasersurf.fitting import FitResult, Grid, LevelStats, fit
+from lasersurf.fitting import FitOptions, FitResult, Grid, LevelStats, fit
 from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.closing import closed_mesh, mesh_measures
 from lasersurf.fitting.grid_io import read_grid
-from lasersurf.fitting.surface_io import write_mesh, write_preview, write_surface_json, write_surface_obj
+from lasersurf.fitting.preview import write_preview
+from lasersurf.fitting.surface_io import write_mesh, write_surface_json, write_surface_obj
 from lasersurf.fitting.synthetic import BUILTINS, builtin
 
 log = logging.getLogger("lasersurf")
@@ -39,8 +42,8 @@ def input_names() -> str:
 
 def log_level(stats: LevelStats) -> None:
     log.info(
-        "level %d: %d squares, %d accepted, %d new vertices (%d in all), max error %.4g, rms %.4g (%.2f s)",
-        stats.level, stats.squares, stats.accepted, stats.new_points, stats.accumulated_points,
+        "pass %d (depth %d): %d squares, %d accepted, %d new vertices (%d in all), max error %.4g, rms %.4g (%.2f s)",
+        stats.level, stats.depth, stats.squares, stats.accepted, stats.new_points, stats.accumulated_points,
         stats.max_error, stats.rms_error, stats.seconds,
     )
 
@@ -58,23 +61,24 @@ def fit_grid(
     outdir: Path,
     *,
     input_path: str,
-    threshold: float,
-    initial: tuple[int, int] = (3, 6),
-    plane: str = "tls",
-    max_depth: int = 8,
-    quantile: float = 1.0,
+    options: FitOptions,
     mesh_format: str = "ply",
     mesh_step: float | None = None,
     cloud: np.ndarray | None = None,
+    step_file: bool = False,
+    close: bool = False,
 ) -> tuple[FitResult, dict[str, Any]]:
-    """Fit ``grid``, write surface, OBJ, mesh and preview; return the result and the fit report."""
+    """Fit ``grid``; write surface.json, surface.obj, the mesh, preview.png (and surface.step);
+    return the result and the fit report (``warning`` set when samples remain over the threshold)."""
     start = time.perf_counter()
-    result = fit(
-        grid, threshold=threshold, initial=initial, plane=plane, max_depth=max_depth, quantile=quantile,
-        progress=log_level,
-    )
-    write_outputs(result, outdir, mesh_format=mesh_format, mesh_step=mesh_step, cloud=cloud)
+    result = fit(grid, options, progress=log_level)
     report = {"input": input_report(grid, input_path), **result.report()}
+    report["mesh"] = write_outputs(
+        result, outdir, mesh_format=mesh_format, mesh_step=mesh_step, cloud=cloud, step_file=step_file, close=close
+    )
+    warning = result.warning()
+    if warning is not None:
+        report["warning"] = warning
     report["seconds"] = time.perf_counter() - start
     return result, report
 
@@ -94,12 +98,24 @@ def default_mesh_step(grid: Grid) -> float:
 
 def write_outputs(
     result: FitResult, outdir: Path, *, mesh_format: str = "ply", mesh_step: float | None = None,
-    cloud: np.ndarray | None = None,
-) -> None:
+    cloud: np.ndarray | None = None, step_file: bool = False, close: bool = False,
+) -> dict[str, Any]:
+    """Write a fit's files; return what the mesh (and STEP file) hold, for the report."""
     surface = result.surface
     write_surface_json(surface, outdir / "surface.json")
     write_surface_obj(surface, outdir / "surface.obj")
     step = default_mesh_step(result.grid) if mesh_step is None else mesh_step
-    vertices, triangles = result.tessellate(step=step)
+    if close:
+        vertices, triangles = closed_mesh(result, step=step)
+    else:
+        vertices, triangles = result.tessellate(step=step)
     write_mesh(vertices, triangles, outdir / f"mesh.{mesh_format}")
-    write_preview(surface, outdir / "preview.png", grid=result.grid, cloud=cloud)
+    info: dict[str, Any] = {"file": f"mesh.{mesh_format}", "vertices": len(vertices), "triangles": len(triangles),
+                            **mesh_measures(vertices, triangles)}
+    if step_file:
+        from lasersurf.fitting.step_export import write_step
+
+        summary = write_step(surface.oriented_nets(), outdir / "surface.step", units=result.grid.units)
+        info["step"] = summary.to_dict() if hasattr(summary, "to_dict") else dict(vars(summary))
+    write_preview(result, outdir / "preview.png", cloud=cloud, title=f"{surface.patch_count} patches")
+    return info

@@ -110,11 +110,7 @@ def finish(
     }
     seconds = {"reconstruction": recon.seconds + time.perf_counter() - t0}
     t1 = time.perf_counter()
-    fit = config.fit
-    result, fit_report = fit_grid(
-        grid, outdir, input_path=str(written["grid"]), threshold=fit.threshold, initial=fit.initial, plane=fit.plane,
-        max_depth=fit.max_depth, quantile=fit.quantile, cloud=cloud,
-    )
+    result, fit_report = fit_grid(grid, outdir, input_path=str(written["grid"]), options=config.fit, cloud=cloud)
     seconds["fit"] = time.perf_counter() - t1
     scan["seconds"] = {**scan.get("seconds", {}), **seconds}
     report: dict[str, Any] = {"scan": scan, "fit": fit_report}

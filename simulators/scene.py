@@ -8,6 +8,7 @@ patterns, :mod:`lasersurf.simulators.targets`) are placed either in the camera f
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -250,7 +251,74 @@ def box(width: float = 50.0, depth: float = 40.0, height: float = 60.0, *, albed
     return Surface("object", v - [width / 2, depth / 2, 0.0], t, albedo or UniformAlbedo(), smooth=False)
 
 
-SHAPES: dict[str, Callable[..., Surface]] = {"sphere": sphere, "cylinder": cylinder, "torus": torus, "box": box, "vase": vase}
+def _ellipsoid(p: np.ndarray, centre: tuple[float, ...], radii: tuple[float, ...]) -> np.ndarray:
+    """Approximate signed distance to an ellipsoid (scaled sphere distance, exact on its surface)."""
+    q = (p - np.asarray(centre)) / np.asarray(radii)
+    return (np.linalg.norm(q, axis=-1) - 1.0) * min(radii)
+
+
+def _capsule(p: np.ndarray, a: tuple[float, ...], b: tuple[float, ...], radius: float) -> np.ndarray:
+    """Signed distance to a capsule (a segment thickened by ``radius``)."""
+    a_, b_ = np.asarray(a), np.asarray(b)
+    ab = b_ - a_
+    t = np.clip(((p - a_) @ ab) / float(ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a_ + t[..., None] * ab), axis=-1) - radius
+
+
+def _smooth_union(d1: np.ndarray, d2: np.ndarray, k: float) -> np.ndarray:
+    """Polynomial smooth minimum of two distances (blends within ``k`` mm: no creases)."""
+    h = np.clip(0.5 + 0.5 * (d2 - d1) / k, 0.0, 1.0)
+    return d2 + (d1 - d2) * h - k * h * (1.0 - h)
+
+
+def animal(*, voxel: float = 0.6, albedo: Albedo | None = None) -> Surface:
+    """A four-legged animal figure (body, head, two tall ears, legs, a raised tail), ~80 mm long.
+
+    Not star-shaped from the turntable axis: the ears stand apart from each other and the head,
+    the legs hide each other and leave gaps under the body, the tail curls over free space. Built
+    as the zero level set of a smooth union of ellipsoids and capsules, sampled every ``voxel`` mm
+    and contoured by open3d (Flying Edges): one closed, crease-free surface (built once per
+    process).
+    """
+    v, t = _animal_mesh(float(voxel))
+    return Surface("object", v.copy(), t.copy(), albedo or UniformAlbedo())
+
+
+@functools.lru_cache(maxsize=2)
+def _animal_mesh(voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    parts_e = [((0.0, 0.0, 24.0), (28.0, 15.0, 13.0)), ((27.0, 0.0, 40.0), (11.0, 10.0, 10.5)),
+               ((36.0, 0.0, 37.0), (5.0, 5.0, 4.5))]  # body, head, snout
+    ears = [((24.0, y, 58.0), (3.0, 4.5, 10.0)) for y in (-5.5, 5.5)]
+    legs = [((x, y, 2.5), (x, y, 20.0)) for x in (-17.0, 15.0) for y in (-8.0, 8.0)]
+    tail = [((-26.0, 0.0, 30.0), (-36.0, 0.0, 38.0)), ((-36.0, 0.0, 38.0), (-38.0, 0.0, 52.0))]
+    lo, hi = np.array([-44.0, -20.0, -2.0]), np.array([44.0, 20.0, 72.0])
+    axes = [np.arange(lo[k], hi[k] + voxel, voxel) for k in range(3)]
+    zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")  # the volume is indexed [z, y, x]
+    p = np.stack([xx, yy, zz], axis=-1).astype(np.float32)
+    d = _ellipsoid(p, *parts_e[0])
+    for centre, radii in parts_e[1:] + ears:
+        d = _smooth_union(d, _ellipsoid(p, centre, radii), 3.0)
+    for a, b in legs:
+        d = _smooth_union(d, _capsule(p, a, b, 4.0), 3.0)
+    for a, b in tail:
+        d = _smooth_union(d, _capsule(p, a, b, 2.6), 2.0)
+    mesh = o3d.t.geometry.TriangleMesh.create_isosurfaces(o3d.core.Tensor(np.ascontiguousarray(-d, dtype=np.float32)))
+    v = mesh.vertex.positions.numpy().astype(np.float64) * voxel + lo
+    t = mesh.triangle.indices.numpy().astype(np.int32)
+    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
+    legacy.remove_duplicated_vertices()
+    legacy.remove_degenerate_triangles()
+    legacy.orient_triangles()
+    v, t = _from_legacy(legacy)
+    # outward winding: the enclosed volume is positive
+    if np.einsum("nk,nk->n", v[t[:, 0]], np.cross(v[t[:, 1]], v[t[:, 2]])).sum() < 0:
+        t = t[:, ::-1].copy()
+    return v, t
+
+
+SHAPES: dict[str, Callable[..., Surface]] = {
+    "sphere": sphere, "cylinder": cylinder, "torus": torus, "box": box, "vase": vase, "animal": animal,
+}
 
 
 def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None = None) -> Surface:
@@ -259,7 +327,8 @@ def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None 
     Parameters
     ----------
     shape : str or Path
-        One of ``sphere``, ``cylinder``, ``torus``, ``box``, ``vase``, or a mesh file path.
+        One of ``sphere``, ``cylinder``, ``torus``, ``box``, ``vase``, ``animal``, or a mesh file
+        path.
     size : float
         Largest extent of the placed object, mm.
     """

@@ -11,11 +11,12 @@ Grids (:class:`lasersurf.fitting.Grid`):
 - per laser: rows are image rows, bottom of the image first (so the row index grows with the
   height), trimmed to the rows that saw something; columns are the steps in scan order, with their
   table angles; ``periodic`` when the steps are evenly spaced over a full turn;
-- merged: every laser's columns placed by the object azimuth they see (laser ``k`` at table angle
-  ``a`` sees what the reference laser - the lowest index - sees at ``a + alpha_ref - alpha_k``,
-  where ``alpha`` is the azimuth of a laser's half-plane in the turntable frame); columns that land
-  within a quarter step of each other are averaged row by row;
-- optionally resampled to uniform heights (``heights``): each column interpolated along z.
+- merged: every laser resampled to common heights along its columns, then its columns placed by
+  the object azimuth they see (laser ``k`` at table angle ``a`` sees what the reference laser -
+  the lowest index - sees at ``a + alpha_ref - alpha_k``, where ``alpha`` is the azimuth of a
+  laser's half-plane in the turntable frame); columns that land within a quarter step of each
+  other are averaged where they agree (see :meth:`GridBuilder.merged_grid`);
+- per laser, optionally resampled to uniform heights too (``heights``).
 
 Processing is deterministic: the same captures give bit-identical grids, whatever order the
 steps arrive in.
@@ -60,7 +61,8 @@ class ReconstructionConfig:
     undistort : bool
         Undistort pixels before triangulating (always, except to measure what it gains).
     max_gap : float
-        Uniform-height resampling does not interpolate across a gap in z wider than this, mm.
+        Resampling to heights does not interpolate across a step between consecutive samples of
+        a column longer than this, mm (a depth jump).
     """
 
     detection: DetectionConfig = field(default_factory=DetectionConfig)
@@ -125,16 +127,23 @@ def laser_azimuth(rig: RigModel, laser: int) -> float:
 
 
 def resample_heights(points: np.ndarray, heights: np.ndarray, *, max_gap: float) -> np.ndarray:
-    """Resample each column of a grid to the given heights by linear interpolation along z.
+    """Resample each column of a grid to the given heights, along the column's own polyline.
+
+    Between two consecutive samples of a column (in row order) that are at most ``max_gap``
+    apart in space - one surface - the points at the target heights between theirs are
+    interpolated linearly; nothing is interpolated across a larger step (a depth jump, where the
+    laser line leaves one part of the object for another). Where a column passes a height twice
+    (an overhang, a fold), the point farthest from the axis is kept: the surface a single-valued
+    height-and-azimuth grid can hold, consistently from column to column.
 
     Parameters
     ----------
     points : (R, C, 3) float
-        NaN holes; in each column z should vary monotonically with the row.
+        NaN holes; rows in the order the camera saw them (bottom first).
     heights : (K,) float
         Target z values, increasing, mm.
     max_gap : float
-        No value where the bracketing samples are farther apart in z than this (mm).
+        Longest step between consecutive samples that is interpolated, mm.
 
     Returns
     -------
@@ -142,25 +151,131 @@ def resample_heights(points: np.ndarray, heights: np.ndarray, *, max_gap: float)
         ``z`` equals the target height where a value exists; NaN elsewhere.
     """
     heights = np.asarray(heights, dtype=np.float64)
-    out = np.full((len(heights), points.shape[1], 3), np.nan)
-    for c in range(points.shape[1]):  # one np.interp per column, vectorised over the rows
-        col = points[:, c]
-        ok = np.isfinite(col[:, 2])
-        if ok.sum() < 2:
-            continue
-        p = col[ok]
-        p = p[np.argsort(p[:, 2], kind="stable")]
-        z = p[:, 2]
-        i = np.searchsorted(z, heights)
-        inside = (i > 0) & (i < len(z))
-        gap = np.full(len(heights), np.inf)
-        gap[inside] = z[i[inside]] - z[i[inside] - 1]
-        exact = np.isin(heights, z)
-        good = (inside & (gap <= max_gap)) | exact
-        out[good, c, 0] = np.interp(heights[good], z, p[:, 0])
-        out[good, c, 1] = np.interp(heights[good], z, p[:, 1])
-        out[good, c, 2] = heights[good]
+    rows, cols = points.shape[:2]
+    k_count = len(heights)
+    out = np.full((k_count, cols, 3), np.nan)
+    a, b = points[:-1], points[1:]  # (R-1, C, 3) every segment of every column
+    length = np.linalg.norm(b - a, axis=2)
+    ok = np.isfinite(length) & (length <= max_gap)
+    ok |= np.isfinite(length) & (length == 0)
+    seg_r, seg_c = np.nonzero(ok)
+    pa, pb = a[seg_r, seg_c], b[seg_r, seg_c]
+    lo = np.minimum(pa[:, 2], pb[:, 2])
+    hi = np.maximum(pa[:, 2], pb[:, 2])
+    k0 = np.searchsorted(heights, lo, side="left")
+    k1 = np.searchsorted(heights, hi, side="right")  # heights[k0:k1] lie in [lo, hi]
+    count = np.maximum(k1 - k0, 0)
+    if count.sum() == 0:
+        return out
+    seg = np.repeat(np.arange(len(seg_r)), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count) + np.repeat(k0, count)
+    za, zb = pa[seg, 2], pb[seg, 2]
+    span = zb - za
+    t = np.where(span != 0, (heights[k] - za) / np.where(span != 0, span, 1.0), 0.0)
+    p = pa[seg] + t[:, None] * (pb[seg] - pa[seg])
+    p[:, 2] = heights[k]
+    col = seg_c[seg]
+    radius = np.hypot(p[:, 0], p[:, 1])
+    # per (height, column) the outermost candidate: sort by cell, then radius descending
+    cell = k * cols + col
+    order = np.lexsort((-radius, cell))
+    first = np.r_[True, cell[order][1:] != cell[order][:-1]]
+    pick = order[first]
+    out[k[pick], col[pick]] = p[pick]
     return out
+
+
+def laser_planes(rig: RigModel, laser: int, angles_deg: np.ndarray) -> tuple[np.ndarray, float]:
+    """The plane laser ``laser`` lights, in the object frame, with the table at each angle.
+
+    ``x_cam = R Rz(a) p + t`` and the sheet is ``n . x_cam = d``, so in the object frame it is
+    ``m(a) . p = d - n . t`` with ``m(a) = Rz(a)^T R^T n``.
+
+    Returns
+    -------
+    normals : (S, 3) float
+    offset : float, mm
+    """
+    plane = rig.laser(laser)
+    n = np.array(plane.normal)
+    base = rig.platform.R.T @ n
+    a = np.radians(np.asarray(angles_deg, dtype=np.float64))
+    c, s = np.cos(a), np.sin(a)
+    # Rz(a)^T base = (c bx + s by, -s bx + c by, bz)
+    normals = np.stack([c * base[0] + s * base[1], -s * base[0] + c * base[1], np.full_like(a, base[2])], axis=1)
+    return normals, float(plane.d - n @ rig.platform.t)
+
+
+def slice_columns(
+    points: np.ndarray, normals: np.ndarray, offset: float, near: np.ndarray, *, periodic: bool, max_gap: float,
+    reach: int = 2,
+) -> np.ndarray:
+    """Where another laser's surface crosses each of a family of planes: one column per plane.
+
+    For plane ``j`` (``normals[j] . p = offset``) and each row, the edge between two neighbouring
+    columns of ``points`` (at most ``max_gap`` long: one surface) whose ends lie on either side
+    of the plane gives the crossing, linearly interpolated; only the columns within ``reach`` of
+    ``near[j]`` are searched (the plane's half facing the camera), the nearest crossing kept.
+
+    Parameters
+    ----------
+    points : (H, S, 3) float
+        A laser's columns (NaN holes), object frame, mm.
+    normals : (J, 3) float
+    offset : float
+    near : (J,) float
+        Fractional column of ``points`` expected to be closest to each plane.
+    periodic : bool
+        The columns go all the way round.
+
+    Returns
+    -------
+    (H, J, 3) float
+    """
+    rows, cols = points.shape[:2]
+    base = np.floor(near).astype(np.int64)
+    shifts = np.arange(-reach, reach + 1)
+    left = base[:, None] + shifts[None, :]  # (J, K) the left end of each candidate edge
+    right = left + 1
+    if periodic:
+        left, right = np.mod(left, cols), np.mod(right, cols)
+        inside = np.ones(left.shape, dtype=bool)
+    else:
+        inside = (left >= 0) & (right < cols)
+        left, right = np.clip(left, 0, cols - 1), np.clip(right, 0, cols - 1)
+    pa, pb = points[:, left], points[:, right]  # (H, J, K, 3)
+    da = np.einsum("hjkc,jc->hjk", pa, normals) - offset
+    db = np.einsum("hjkc,jc->hjk", pb, normals) - offset
+    length = np.linalg.norm(pb - pa, axis=3)
+    with np.errstate(invalid="ignore"):
+        crosses = inside[None] & (np.sign(da) != np.sign(db)) & (length <= max_gap) | (da == 0)
+    t = np.where(crosses, da / np.where(da != db, da - db, 1.0), np.nan)
+    q = pa + t[..., None] * (pb - pa)
+    # the crossing nearest to the expected column
+    centre = near[:, None] - (base[:, None] + shifts[None, :] + 0.5)
+    score = np.where(crosses, np.abs(centre)[None], np.inf)
+    pick = np.argmin(score, axis=2)  # (H, J)
+    out = np.take_along_axis(q, pick[..., None, None], axis=2)[:, :, 0]
+    found = np.take_along_axis(crosses, pick[..., None], axis=2)[..., 0]
+    return np.where(found[..., None], out, np.nan)
+
+
+def native_heights(stacks: list[np.ndarray]) -> np.ndarray:
+    """Uniform heights spanning the stacks' points, as finely spaced as their rows are (the
+    median height step between consecutive samples of a column), mm."""
+    steps, z_all = [], []
+    for s in stacks:
+        z = s[..., 2]
+        dz = np.abs(np.diff(z, axis=0))
+        steps.append(dz[np.isfinite(dz) & (dz > 0)])
+        z_all.append(z[np.isfinite(z)])
+    z = np.concatenate(z_all)
+    dz = np.concatenate(steps)
+    if len(z) == 0 or len(dz) == 0:
+        raise GridBuildError("no two points one above the other: no heights to resample the grid to")
+    step = float(np.median(dz))
+    count = int(np.floor((z.max() - z.min()) / step)) + 1
+    return z.min() + step * np.arange(max(count, 2))
 
 
 class GridBuilder:
@@ -298,10 +413,12 @@ class GridBuilder:
         """
         angles, pts, _ = self._stack(laser)
         periodic = is_full_turn(angles, steps_per_rev=self.steps_per_rev)
+        view = self.viewpoints(angles)
         if heights is None:
-            return Grid(pts[self._trim(pts)], periodic=periodic, angles=angles)
+            return Grid(pts[self._trim(pts)], periodic=periodic, angles=angles, viewpoints=view)
         z = self._heights(heights, [pts])
-        return Grid(resample_heights(pts, z, max_gap=self.config.max_gap), periodic=periodic, angles=angles, heights=z)
+        return Grid(resample_heights(pts, z, max_gap=self.config.max_gap), periodic=periodic, angles=angles, heights=z,
+                    viewpoints=view)
 
     def _heights(self, heights: int | np.ndarray, stacks: list[np.ndarray]) -> np.ndarray:
         if isinstance(heights, (int, np.integer)):
@@ -350,30 +467,67 @@ class GridBuilder:
         return angles, [[(e[1], e[2]) for e in g] for g in groups]
 
     def merged_grid(self, *, heights: int | np.ndarray | None = None) -> Grid:
-        """All lasers in one grid, columns by the object azimuth they see (see the module docstring).
+        """All lasers in one grid: the reference laser's columns, rows by height.
 
-        Without ``heights`` the rows are image rows (each laser's row ``r`` at about the same height);
-        with it, every laser is resampled to the same heights before merging.
+        Column ``j`` is the slice of the object by the reference laser's (lowest index) plane at
+        step ``j``. Another laser sees the object in other planes (its own sheet, tilted and
+        offset differently), so its surface is sliced by the same plane
+        (:func:`slice_columns`: interpolated between its two columns on either side). Every
+        column is then resampled to common heights along itself (:func:`resample_heights`;
+        ``heights`` as in :meth:`laser_grid`, default :func:`native_heights`), and the lasers'
+        points at one height are averaged where they agree (within ``max_gap / 4``: one surface,
+        their noise averages out) or else the one farthest from the axis is kept (another laser
+        saw a part the reference did not, or another part of a fold).
         """
-        stacks = {k: self._stack(k)[1] for k in self.lasers}
-        z = None
-        if heights is not None:
-            z = self._heights(heights, list(stacks.values()))
-            stacks = {k: resample_heights(s, z, max_gap=self.config.max_gap) for k, s in stacks.items()}
+        lasers = self.lasers
+        if not lasers:
+            raise GridBuildError("no laser captures yet")
+        ref = lasers[0]
+        ref_angles, ref_points, _ = self._stack(ref)
+        normals, offset = laser_planes(self.rig, ref, ref_angles)
         angles, groups = self.merged_columns()
-        rows = next(iter(stacks.values())).shape[0]
-        out = np.full((rows, len(groups), 3), np.nan)
-        for c, g in enumerate(groups):  # one vectorised average per merged column
-            block = np.stack([stacks[k][:, j] for k, j in g], axis=1)  # (rows, members, 3)
-            ok = np.isfinite(block[..., 2])
-            n = ok.sum(axis=1)
-            total = np.where(ok[..., None], block, 0.0).sum(axis=1)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                out[:, c] = np.where(n[:, None] > 0, total / n[:, None], np.nan)
-        periodic = is_full_turn(self._stack(self.lasers[0])[0], steps_per_rev=self.steps_per_rev)
-        if z is not None:
-            return Grid(out, periodic=periodic, angles=angles, heights=z)
-        return Grid(out[self._trim(out)], periodic=periodic, angles=angles)
+        columns = {ref: ref_points}
+        for k in lasers[1:]:
+            k_angles, k_points, _ = self._stack(k)
+            near = self._expected_columns(k, ref_angles, k_angles)
+            columns[k] = slice_columns(
+                k_points, normals, offset, near, periodic=self._full(k_angles), max_gap=self.config.max_gap
+            )
+        stacks = list(columns.values())
+        z = self._heights(heights, stacks) if heights is not None else native_heights(stacks)
+        resampled = np.stack([resample_heights(c, z, max_gap=self.config.max_gap) for c in stacks], axis=2)
+        ok = np.isfinite(resampled[..., 2])  # (K, S, lasers)
+        radius = np.where(ok, np.hypot(resampled[..., 0], resampled[..., 1]), -np.inf)
+        outer = np.take_along_axis(resampled, np.argmax(radius, axis=2)[..., None, None], axis=2)
+        near_outer = ok & (np.linalg.norm(np.nan_to_num(resampled - outer), axis=3) <= self.config.max_gap / 4)
+        n = near_outer.sum(axis=2)
+        total = np.where(near_outer[..., None], resampled, 0.0).sum(axis=2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(n[..., None] > 0, total / n[..., None], np.nan)
+        periodic = self._full(ref_angles)
+        keep = self._trim(out)
+        return Grid(out[keep], periodic=periodic, angles=ref_angles, heights=z[keep], viewpoints=self.viewpoints(ref_angles))
+
+    def _full(self, angles: np.ndarray) -> bool:
+        return is_full_turn(angles, steps_per_rev=self.steps_per_rev)
+
+    def viewpoints(self, angles: np.ndarray) -> np.ndarray:
+        """``(S, 3)``: the camera centre in the object frame with the table at each angle, mm."""
+        return np.stack([self.rig.platform.to_table(np.zeros((1, 3)), float(a))[0] for a in angles])
+
+    def _expected_columns(self, laser: int, ref_angles: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """Fractional column of ``laser`` nearest to each reference column (by the azimuths)."""
+        shift = laser_azimuth(self.rig, laser) - laser_azimuth(self.rig, self.lasers[0])
+        want = ref_angles + shift  # the table angle at which this laser sees the same azimuth
+        order = np.argsort(angles)
+        a = angles[order]
+        if self._full(angles):
+            want = a[0] + np.mod(want - a[0], FULL_TURN)
+            a_ext = np.append(a, a[0] + FULL_TURN)
+            idx = np.append(order, order[0] + len(a))
+            pos = np.interp(want, a_ext, idx.astype(np.float64))
+            return np.mod(pos, len(a))
+        return np.interp(want, a, order.astype(np.float64))
 
     def cloud(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every triangulated point: (points (N, 3) mm object frame, colours (N, 3) uint8 RGB, laser (N,) int)."""

@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from lasersurf.fitting import FitOptions
 from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
 
 EPILOG = """examples:
@@ -44,16 +45,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("input", metavar="INPUT", help=f"grid .npz or range-grid .ply, or one of: {input_names()}")
     parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path, help="output folder")
+    d = FitOptions()
     parser.add_argument("--threshold", metavar="EPS", required=True, type=float, help="acceptance distance, grid units")
-    parser.add_argument("--initial", type=_initial, default=(3, 6), metavar="NUxNV", help="initial squares (default 3x6)")
-    parser.add_argument("--plane", choices=("tls", "paper"), default="tls", help="tangent plane estimate (default tls)")
-    parser.add_argument("--max-depth", type=int, default=8, metavar="N", help="maximum subdivision level (default 8)")
+    parser.add_argument("--initial", type=_initial, default=d.initial, metavar="NUxNV",
+                        help=f"initial squares (default {d.initial[0]}x{d.initial[1]})")
+    parser.add_argument("--plane", choices=("tls", "paper"), default=d.plane, help=f"tangent plane estimate (default {d.plane})")
+    parser.add_argument("--max-depth", type=int, default=d.max_depth, metavar="N",
+                        help=f"maximum subdivision depth (default {d.max_depth})")
     parser.add_argument(
-        "--quantile", type=_quantile, default=1.0, metavar="Q",
-        help="accept a square when this quantile of its errors is within EPS (default 1 = the paper's max)",
+        "--quantile", type=_quantile, default=d.quantile, metavar="Q",
+        help=f"accept a square when this quantile of its errors is within EPS (default {d.quantile:g} = the paper's max)",
     )
+    parser.add_argument("--jump", type=float, default=d.jump, metavar="K",
+                        help=f"cut the grid where neighbours are K times the local spacing apart (default {d.jump:g})")
+    parser.add_argument("--no-cuts", dest="cuts", action="store_false", help="fit one sheet, as the paper (no cuts)")
+    parser.add_argument("--bridge", type=int, default=d.bridge, metavar="N",
+                        help=f"bridge holes up to N samples across; trim the rest (default {d.bridge})")
     parser.add_argument("--mesh-format", choices=MESH_FORMATS, default="ply", help="tessellated mesh format")
     parser.add_argument("--mesh-step", type=float, default=None, metavar="S", help="mesh spacing in grid samples")
+    parser.add_argument("--close", action="store_true",
+                        help="cap the top and bottom of a turntable scan: a watertight mesh (printable)")
+    parser.add_argument("--step", dest="step_file", action="store_true",
+                        help="also write surface.step (needs the optional extra 'cad')")
     parser.set_defaults(func=run)
 
 
@@ -64,9 +77,13 @@ def run(args: argparse.Namespace) -> int:
         "%s: %d x %d grid, %d samples, %s, units %s",
         args.input, *grid.shape, grid.valid_count, "periodic" if grid.periodic else "open", grid.units,
     )
+    options = FitOptions(
+        threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
+        quantile=args.quantile, jump=args.jump, cuts=args.cuts, bridge=args.bridge,
+    )
     _, report = fit_grid(
-        grid, args.output, input_path=args.input, threshold=args.threshold, initial=args.initial, plane=args.plane,
-        max_depth=args.max_depth, quantile=args.quantile, mesh_format=args.mesh_format, mesh_step=args.mesh_step,
+        grid, args.output, input_path=args.input, options=options, mesh_format=args.mesh_format,
+        mesh_step=args.mesh_step, step_file=args.step_file, close=args.close,
     )
     write_report(args.output, report)
     final = report["final"]
@@ -74,4 +91,6 @@ def run(args: argparse.Namespace) -> int:
         "%d patches, max error %.4g %s, rms %.4g, G1 angle <= %.2g deg; outputs in %s",
         final["patches"], final["max_error"], grid.units, final["rms_error"], final["g1_max_angle_deg"], args.output,
     )
+    if "warning" in report:
+        logging.getLogger("lasersurf").warning("warning: %s", report["warning"])
     return 0

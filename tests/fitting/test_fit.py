@@ -1,4 +1,9 @@
-"""The seed paper's adaptive G1 Bezier fitting: counts, accuracy, continuity, stencils, bad input."""
+"""The seed paper's adaptive G1 Bezier fitting: counts, accuracy, continuity, stencils, bad input.
+
+Distances are checked against the independent measure of ``conftest.py`` (eq 1 in the power
+basis, a dense lattice over every patch, scipy's least squares), not against the numbers the fit
+accepted its squares with.
+"""
 
 from __future__ import annotations
 
@@ -11,28 +16,29 @@ from lasersurf.fitting.grid import Grid
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.synthetic import sphere, sphere_distance, vase
 
+BUNNY = ("stanford-bunny-range", "bun000.ply")
 
-def patch_errors(result) -> list[np.ndarray]:
-    """Closest-point errors of the samples owned by each patch (half-open cells)."""
+
+def leaf_samples(result, leaf: int) -> tuple[np.ndarray, np.ndarray]:
+    """Grid indices of the valid samples owned by a fitted square (half-open cells)."""
     rows, cols = result.grid.shape
-    out = []
-    for r0, r1, c0, c1 in result.cells:
-        rr = np.arange(r0, r1 + (r1 == rows - 1))
-        cc = np.arange(c0, c1 + ((c1 == cols - 1) and not result.grid.periodic)) % cols
-        e = result.errors[np.ix_(rr, cc)]
-        out.append(e[~np.isnan(e)])
-    return out
+    r0, r1, c0, c1 = result.leaf_cells[leaf]
+    rr = np.arange(r0, r1 + (r1 == rows - 1))
+    cc = np.arange(c0, c1 + ((c1 == cols - 1) and not result.grid.periodic)) % cols
+    r, c = np.meshgrid(rr, cc, indexing="ij")
+    keep = result.fitted[r, c]
+    return r[keep], c[keep]
 
 
 def test_sphere_initialisation_is_24_vertices_and_18_squares():
-    result = fit(sphere(), threshold=0.0, max_depth=0)
+    result = fit(sphere(), threshold=1e-9, max_depth=0)
     level0 = result.levels[0]
     assert (level0.new_points, level0.accumulated_points, level0.squares) == (24, 24, 18)
     assert result.surface.patch_count == 18
 
 
 def test_one_full_subdivision_gives_84_vertices():
-    result = fit(sphere(), threshold=0.0, max_depth=1)
+    result = fit(sphere(), threshold=1e-9, max_depth=1)
     assert [lv.accumulated_points for lv in result.levels] == [24, 84]
     assert [lv.new_points for lv in result.levels] == [24, 60]
     assert result.levels[1].squares == 72
@@ -40,14 +46,16 @@ def test_one_full_subdivision_gives_84_vertices():
 
 
 @pytest.mark.parametrize("threshold", [0.2, 0.05, 0.01])
-def test_every_accepted_patch_is_within_threshold(threshold):
-    result = fit(sphere(), threshold=threshold)
-    errors = patch_errors(result)
-    accepted = result.status == ACCEPTED
-    assert accepted.any()
-    for e, ok in zip(errors, accepted):
-        if ok and len(e):
-            assert e.max() <= threshold
+def test_every_accepted_square_is_within_threshold_by_an_independent_measure(threshold, independent):
+    grid = sphere(noise=0.004, rng=2)
+    result = fit(grid, threshold=threshold)
+    accepted = np.flatnonzero(result.status == ACCEPTED)
+    assert len(accepted)
+    picked = [leaf_samples(result, k) for k in accepted[:: max(1, len(accepted) // 12)]]
+    rr = np.concatenate([p[0] for p in picked])
+    cc = np.concatenate([p[1] for p in picked])
+    measured = independent(result.control_nets, grid.points[rr, cc])
+    assert measured.max() <= threshold * (1 + 1e-9)
     assert result.report()["final"]["unaccepted"] == int((result.status == FLAGGED).sum())
 
 
@@ -63,8 +71,8 @@ def test_surface_follows_the_true_sphere_between_samples():
 
 
 def test_adaptive_fit_is_g1_and_crack_free_across_t_junctions():
-    grid = vase()
-    result = fit(grid, threshold=0.02)
+    grid = sphere(holes=0.2, rng=3)
+    result = fit(grid, threshold=0.01)
     assert result.vertices.derived.sum() > 10, "the case must contain T-junctions"
     cont = result.continuity
     assert cont.samples >= 16 * cont.edges
@@ -114,9 +122,8 @@ def test_eq9_stencil_holds_at_every_vertex():
         o, n = verts.position[i], verts.normal[i]
         for p, su, sv, (b_o, b_u, b_v, b_d) in blocks:
             assert np.allclose(b_o, o, atol=1e-12 * scale)
-            for point in (b_u, b_v, b_d):  # all eight neighbours on the tangent plane
+            for point in (b_u, b_v):  # N, S, E, W on the vertex's tangent plane (the paper)
                 assert abs(np.dot(point - o, n)) <= 1e-9 * scale
-            assert np.allclose(b_d - b_u, b_v - b_o, atol=1e-9 * scale)  # NE - N = E - O (zero twist)
         if len(blocks) != 4:
             continue
         by_quadrant = {(su, sv): (p, blk) for p, su, sv, blk in blocks}
@@ -144,7 +151,7 @@ def test_eq9_stencil_holds_at_every_vertex():
 
 
 def test_betas_are_constant_along_each_initial_grid_line():
-    result = fit(sphere(), threshold=0.0, max_depth=0)
+    result = fit(sphere(), threshold=1e-9, max_depth=0)
     cells = result.cells
     for c in np.unique(cells[:, 2]):
         left = cells[cells[:, 3] % 63 == c % 63]
@@ -156,8 +163,8 @@ def test_betas_are_constant_along_each_initial_grid_line():
 def test_tls_plane_handles_vertical_tangent_planes_better_than_eq8():
     # the sphere's equator has vertical tangent planes, where z = ax + by + c (eq 8) is ill-posed
     threshold = 0.05
-    tls = fit(sphere(), threshold=threshold, plane="tls")
-    paper = fit(sphere(), threshold=threshold, plane="paper")
+    tls = fit(sphere(), threshold=threshold, stencil="paper", plane="tls")
+    paper = fit(sphere(), threshold=threshold, stencil="paper", plane="paper")
     assert tls.report()["final"]["max_error"] <= threshold
     assert tls.report()["final"]["unaccepted"] == 0
     # eq 8 tilts the planes near the equator: squares that cannot meet the threshold at minimum size
@@ -170,21 +177,26 @@ def test_holes_do_not_break_the_fit():
     grid = sphere(holes=0.3, rng=1)
     result = fit(grid, threshold=0.05)
     assert np.isfinite(result.control_nets).all()
-    errors = result.errors[grid.valid]
+    errors = result.errors[result.fitted]
     assert np.isfinite(errors).all() and np.isnan(result.errors[~grid.valid]).all()
-    empty = [len(e) == 0 for e in patch_errors(result)]
-    assert all(result.status[i] == ACCEPTED for i, is_empty in enumerate(empty) if is_empty)
+    for k in range(len(result.leaf_cells)):
+        if len(leaf_samples(result, k)[0]) == 0:
+            assert result.status[k] == ACCEPTED
     assert result.continuity.max_angle_deg <= 0.05
 
 
-def test_grid_with_an_empty_square_accepts_it_unchanged():
+def test_grid_with_an_empty_square_accepts_it_and_emits_no_surface_there():
     grid = sphere()
     points = grid.points.copy()
     points[:11, :11] = np.nan  # the whole first initial square, and its corner vertex
     result = fit(Grid(points, periodic=True), threshold=0.01, max_depth=3)
-    first = np.flatnonzero((result.cells[:, 0] == 0) & (result.cells[:, 2] == 0))
+    first = np.flatnonzero((result.leaf_cells[:, 0] == 0) & (result.leaf_cells[:, 2] == 0))
     assert len(first) == 1 and result.status[first[0]] == ACCEPTED
     assert np.isfinite(result.control_nets).all()
+    # trimmed: no emitted patch covers the empty block (a cell of it may touch the data's border)
+    r0, r1, c0, c1 = result.cells.T
+    assert not ((r1 <= 9) & (c0 < 9) & (c1 <= 9)).any()
+    assert np.isnan(result.evaluate(np.full(5, 4.5), np.linspace(1, 8, 5))).all()
 
 
 def test_collapsed_pole_rows_do_not_divide_by_zero():
@@ -205,26 +217,64 @@ def test_noise_with_robust_quantile_needs_fewer_patches():
     outliers = rng.choice(points.shape[0] * points.shape[1], 8, replace=False)
     points.reshape(-1, 3)[outliers] *= 1.05  # reflections: 2.5 mm off
     noisy = Grid(points, periodic=True)
-    strict = fit(noisy, threshold=0.1)
-    robust = fit(noisy, threshold=0.1, quantile=0.95)
+    # the quantile criterion alone: the paper's stencil, no cuts to reject the outliers first
+    strict = fit(noisy, threshold=0.1, cuts=False, stencil="paper")
+    robust = fit(noisy, threshold=0.1, quantile=0.95, cuts=False, stencil="paper")
     assert robust.surface.patch_count < strict.surface.patch_count
     assert strict.report()["final"]["unaccepted"] > 0  # outliers no patch passes near are flagged
 
 
-def test_bunny_range_grid_fits_at_half_a_millimetre(data_dir):
-    grid = read_grid(data_dir / "stanford-bunny-range" / "bun000.ply")
+@pytest.fixture(scope="module")
+def bunny(data_dir):
+    grid = read_grid(data_dir.joinpath(*BUNNY))
     assert grid.shape == (400, 512) and grid.valid_count == 40256 and grid.units == "m"
+    return grid, fit(grid, threshold=0.0005)
+
+
+def test_bunny_at_half_a_millimetre_with_default_options(bunny, independent):
+    grid, result = bunny
     threshold = 0.0005
-    result = fit(grid, threshold=threshold)
-    errors = patch_errors(result)
-    for e, status in zip(errors, result.status):
-        if status == ACCEPTED and len(e):
-            assert e.max() <= threshold
     final = result.report()["final"]
-    err = result.errors[grid.valid]
-    assert np.mean(err <= threshold) > 0.98  # outliers (silhouettes) only in flagged squares
+    fitted = result.fitted
+    assert result.segmentation.rejected.sum() < 0.01 * grid.valid_count  # mixed pixels, specks
+    # the issue's targets: >= 99 % of the samples within the threshold, <= 5 % of them as vertices
+    assert np.mean(result.errors[fitted] <= threshold) >= 0.99
+    assert final["vertex_fraction"] <= 0.05
     assert final["max_gap"] <= 1e-9 * grid.extent() and final["g1_max_angle_deg"] <= 0.05
     assert result.surface.levels.max() <= 8
+    # the report's maximum is the independent measure's at the worst samples
+    worst = np.argsort(np.nan_to_num(np.where(fitted, result.errors, np.nan), nan=-1.0).ravel())[-20:]
+    rr, cc = np.unravel_index(worst, grid.shape)
+    measured = independent(result.control_nets, grid.points[rr, cc])
+    np.testing.assert_allclose(result.errors[rr, cc], measured, rtol=1e-6, atol=1e-9 * grid.extent())
+    assert final["max_error"] == pytest.approx(measured.max(), rel=1e-6)
+
+
+def test_bunny_surface_stays_over_the_data(bunny):
+    import open3d as o3d
+
+    grid, result = bunny
+    # the scanner's own mesh of the samples: a cell's two triangles where their corners are samples
+    rows, cols = grid.shape
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    v = grid.valid
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    one = v[:-1, :-1] & v[:-1, 1:] & v[1:, :-1]
+    two = v[1:, 1:] & v[:-1, 1:] & v[1:, :-1]
+    tri = np.concatenate([np.stack([a[one], b[one], c[one]], 1), np.stack([b[two], d[two], c[two]], 1)])
+    centre = grid.points[v].mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor((np.nan_to_num(grid.points.reshape(-1, 3)) - centre).astype(np.float32)),
+                        o3d.core.Tensor(tri.astype(np.uint32)))
+    # every emitted patch, densely sampled, is within 2 mm of that mesh (trimmed to the data)
+    t = np.linspace(0, 1, 7)
+    uu, vv = (x.ravel() for x in np.meshgrid(t, t, indexing="ij"))
+    p = np.repeat(np.arange(result.surface.patch_count), len(uu))
+    points = result.surface.evaluate(p, np.tile(uu, result.surface.patch_count), np.tile(vv, result.surface.patch_count))[0]
+    gap = scene.compute_distance(o3d.core.Tensor((points - centre).astype(np.float32))).numpy()
+    assert gap.max() <= 0.002
+    # and the paper's one sheet would have spread over the empty background
+    assert len(result.leaf_cells) < result.surface.patch_count
 
 
 @pytest.mark.parametrize(
@@ -246,8 +296,12 @@ def test_bad_grids_give_clear_errors(points, message):
     [
         ({"threshold": -1.0}, "threshold"),
         ({"threshold": float("nan")}, "threshold"),
-        ({"threshold": 0.1, "initial": (40, 6)}, "does not fit"),
-        ({"threshold": 0.1, "initial": (0, 6)}, "positive"),
+        ({"threshold": 0.0}, "threshold"),
+        ({"threshold": 0.1, "initial": (40, 6)}, "do not fit"),
+        ({"threshold": 0.1, "initial": (0, 6)}, "initial"),
+        ({"threshold": 0.1, "stencil": "magic"}, "stencil"),
+        ({"threshold": 0.1, "jump": 0.5}, "jump"),
+        ({"threshold": 0.1, "colour": "red"}, "unknown fit option colour"),
         ({"threshold": 0.1, "plane": "ransac"}, "plane"),
         ({"threshold": 0.1, "max_depth": -1}, "max_depth"),
         ({"threshold": 0.1, "quantile": 0.0}, "quantile"),
@@ -284,9 +338,10 @@ def test_quantile_criterion_tolerates_that_many_outliers_per_square():
     points = np.stack([i, j, np.zeros_like(i)], axis=-1)
     points[10, 10, 2] = 5.0  # one reflection in a square of 441 samples
     grid = Grid(points)
-    robust = fit(grid, threshold=0.01, initial=(1, 1), quantile=0.99)  # floor(0.01 * 441) = 4 allowed
-    assert robust.surface.patch_count == 1 and robust.status[0] == ACCEPTED
-    strict = fit(grid, threshold=0.01, initial=(1, 1))
+    # without cuts: the cuts would isolate and reject the spike, this checks the criterion itself
+    robust = fit(grid, threshold=0.01, initial=(1, 1), quantile=0.99, cuts=False, stencil="paper")
+    assert robust.surface.patch_count == 1 and robust.status[0] == ACCEPTED  # floor(0.01 * 441) = 4 allowed
+    strict = fit(grid, threshold=0.01, initial=(1, 1), cuts=False, stencil="paper")
     assert strict.surface.patch_count > 1
     points[[3, 5, 7, 13, 15], [12, 14, 16, 4, 6], 2] = 5.0  # six outliers: more than the 4 allowed
-    assert fit(Grid(points), threshold=0.01, initial=(1, 1), quantile=0.99).surface.patch_count > 1
+    assert fit(Grid(points), threshold=0.01, initial=(1, 1), quantile=0.99, cuts=False, stencil="paper").surface.patch_count > 1

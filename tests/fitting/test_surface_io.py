@@ -1,4 +1,4 @@
-"""Surface writers: JSON round trip, OBJ free-form order (parsed back and evaluated), meshes, preview."""
+"""Surface writers: JSON round trip, OBJ free-form order (parsed back and evaluated), meshes."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from lasersurf.fitting.surface_io import (
     read_surface_json,
     vertex_normals,
     write_mesh,
-    write_preview,
     write_surface_json,
     write_surface_obj,
 )
@@ -74,13 +73,15 @@ def test_json_round_trip_is_exact(tmp_path: Path, sphere_fit) -> None:
     path = tmp_path / "surface.json"
     write_surface_json(surface, path, extra={"threshold": np.float64(0.02), "levels": np.arange(3), "name": "s"})
     doc = read_surface_json(path)
-    assert doc["format"] == "lasersurf.bezier_surface" and doc["version"] == 1
+    assert doc["format"] == "lasersurf.bezier_surface" and doc["version"] == 2
     np.testing.assert_array_equal(doc["control_nets"], surface.control_nets)
     np.testing.assert_array_equal(doc["cells"], surface.cells)
     np.testing.assert_array_equal(doc["levels"], surface.levels)
+    np.testing.assert_array_equal(doc["regions"], surface.regions)
+    assert doc["orientation"] == surface.orientation
     assert doc["grid_shape"] == surface.grid_shape and doc["periodic"] is True and doc["units"] == "mm"
     assert doc["extra"] == {"threshold": 0.02, "levels": [0, 1, 2], "name": "s"}
-    fields = ("control_nets", "cells", "levels", "grid_shape", "periodic", "units")
+    fields = ("control_nets", "cells", "levels", "grid_shape", "periodic", "units", "regions", "orientation")
     rebuilt = BezierSurface(**{k: doc[k] for k in fields})
     rr, cc = np.meshgrid(np.linspace(0, 12, 25), np.linspace(0, 24, 49), indexing="ij")
     np.testing.assert_array_equal(rebuilt(rr.ravel(), cc.ravel()), surface(rr.ravel(), cc.ravel()))
@@ -95,7 +96,9 @@ def test_json_round_trip_is_exact(tmp_path: Path, sphere_fit) -> None:
     "edit,match",
     [
         (lambda d: d.update(format="other"), "expected format 'lasersurf.bezier_surface', got 'other'"),
-        (lambda d: d.update(version=2), "expected version 1, got 2"),
+        (lambda d: d.update(version=1), "expected version 2, got 1"),
+        (lambda d: d.update(orientation=0), "orientation must be 1 or -1"),
+        (lambda d: d["patches"][0].pop("region"), "malformed patches"),
         (lambda d: d.pop("grid_shape"), "missing field"),
         (lambda d: d.update(degree=[2, 3]), "expected degree"),
         (lambda d: d["patches"][0].pop("cell"), "malformed patches"),
@@ -129,6 +132,7 @@ class BrokenSurface:
         nets[2, 1, 1, 0] = np.nan
         self.control_nets, self.cells, self.levels = nets, surface.cells, surface.levels
         self.grid_shape, self.periodic, self.units = surface.grid_shape, surface.periodic, surface.units
+        self.regions, self.orientation = surface.regions, surface.orientation
 
 
 def test_non_finite_surface_is_refused_and_old_file_kept(tmp_path: Path, cubic_surface: BezierSurface) -> None:
@@ -189,9 +193,17 @@ def obj_evaluate(points: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray
     return np.einsum("ni,nj,jik->nk", bernstein(s), bernstein(t), grid)
 
 
-@pytest.mark.parametrize("which", ["cubic", "sphere"])
+def flipped(surface: BezierSurface) -> BezierSurface:
+    """The same patches with the other side out."""
+    return BezierSurface(
+        surface.control_nets, surface.cells, surface.levels, surface.grid_shape, surface.periodic, surface.units,
+        regions=surface.regions, orientation=-surface.orientation,
+    )
+
+
+@pytest.mark.parametrize("which", ["cubic", "cubic flipped", "sphere"])
 def test_obj_parsed_back_evaluates_to_the_surface(tmp_path: Path, cubic_surface, sphere_fit, which: str) -> None:
-    surface = cubic_surface if which == "cubic" else sphere_fit[1].surface
+    surface = {"cubic": cubic_surface, "cubic flipped": flipped(cubic_surface), "sphere": sphere_fit[1].surface}[which]
     path = tmp_path / "surface.obj"
     write_surface_obj(surface, path)
     vertices, surfaces = parse_obj_surfaces(path)
@@ -199,14 +211,30 @@ def test_obj_parsed_back_evaluates_to_the_surface(tmp_path: Path, cubic_surface,
     assert len(vertices) < 16 * surface.patch_count, "shared control points are written once"
     rng = np.random.default_rng(1)
     s, t = rng.uniform(0, 1, 50), rng.uniform(0, 1, 50)
+    # orientation 1: OBJ u runs along grid columns (our v), OBJ v along grid rows (our u); -1: swapped
+    ours = (t, s) if surface.orientation == 1 else (s, t)
     for k, refs in enumerate(surfaces):
         got = obj_evaluate(vertices[refs], s, t)
-        # OBJ u runs along grid columns (our v), OBJ v along grid rows (our u)
-        want = surface.evaluate(np.full(50, k), t, s)[0]
+        want = surface.evaluate(np.full(50, k), *ours)[0]
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     # the check is sensitive to the order: reading the refs transposed gives another surface
     transposed = vertices[surfaces[0]].reshape(4, 4, 3).transpose(1, 0, 2).reshape(16, 3)
-    assert np.abs(obj_evaluate(transposed, s, t) - surface.evaluate(np.zeros(50, int), t, s)[0]).max() > 1e-3
+    assert np.abs(obj_evaluate(transposed, s, t) - surface.evaluate(np.zeros(50, int), *ours)[0]).max() > 1e-3
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_obj_front_is_the_surface_orientation(tmp_path: Path, cubic_surface: BezierSurface, flip: bool) -> None:
+    surface = flipped(cubic_surface) if flip else cubic_surface
+    write_surface_obj(surface, tmp_path / "s.obj")
+    vertices, surfaces = parse_obj_surfaces(tmp_path / "s.obj")
+    h, half = 1e-6, np.array([0.5])
+    for k, refs in enumerate(surfaces):
+        p = vertices[refs]
+        du = (obj_evaluate(p, half + h, half) - obj_evaluate(p, half - h, half))[0]
+        dv = (obj_evaluate(p, half, half + h) - obj_evaluate(p, half, half - h))[0]
+        _, qu, qv = surface.evaluate(np.array([k]), half, half, order=1)
+        outward = surface.orientation * np.cross(qv[0], qu[0])
+        assert np.dot(np.cross(du, dv), outward) > 0
 
 
 def test_obj_front_faces_out_of_a_turntable_object(tmp_path: Path, sphere_fit) -> None:
@@ -241,7 +269,7 @@ def test_open3d_reads_meshes_back(tmp_path: Path, sphere_fit, suffix: str) -> No
     import open3d as o3d
 
     grid, result = sphere_fit
-    vertices, triangles = result.surface.tessellate(step=1.0, valid=grid.valid)
+    vertices, triangles = result.surface.tessellate(step=1.0)
     path = tmp_path / f"mesh{suffix}"
     write_mesh(vertices, triangles, path)
     mesh = o3d.io.read_triangle_mesh(str(path))
@@ -283,45 +311,3 @@ def test_mesh_bad_input(tmp_path: Path, vertices, triangles, name: str, match: s
     with pytest.raises(SurfaceIOError, match=match):
         write_mesh(vertices, triangles, tmp_path / name)
     assert list(tmp_path.iterdir()) == []
-
-
-# -- preview -----------------------------------------------------------------------------------
-
-
-def test_preview_png(tmp_path: Path, sphere_fit, cubic_surface: BezierSurface) -> None:
-    from matplotlib.image import imread
-
-    grid, result = sphere_fit
-    for name, surface, kwargs in (
-        ("sphere.png", result.surface, {"grid": grid, "title": "sphere 13 x 24"}),
-        ("cubic.png", cubic_surface, {}),
-    ):
-        path = tmp_path / name
-        write_preview(surface, path, **kwargs)
-        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-        image = imread(path)
-        assert image.shape[:2] == (600, 1300)
-        left, right = image[:, :650, :3], image[:, 650:, :3]
-        assert left.std() > 0.05 and right.std() > 0.05, "both panels drawn"
-    with pytest.raises(SurfaceIOError, match="does not match"):
-        write_preview(cubic_surface, tmp_path / "x.png", grid=grid)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["cubic.png", "sphere.png"]
-
-
-def test_preview_turns_rows_upwards_and_faces_the_front(cubic_surface: BezierSurface, sphere_fit) -> None:
-    from lasersurf.fitting.surface_io import _preview_view
-
-    # the cubic surface's rows run mostly along +y and its front (S_v x S_u ~ x cross y) is ~ +z
-    rotation, elev, azim = _preview_view(cubic_surface.control_nets)
-    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
-    rr, cc = np.meshgrid(np.arange(8.0), np.arange(9.0), indexing="ij")
-    up = (cubic(rr + 1, cc) - cubic(rr, cc)).reshape(-1, 3).mean(axis=0)
-    assert (rotation @ (up / np.linalg.norm(up)))[2] > 0.99
-    front = rotation @ [0.0, 0.0, 1.0]
-    camera = np.radians([elev, azim])
-    view = [np.cos(camera[0]) * np.cos(camera[1]), np.cos(camera[0]) * np.sin(camera[1]), np.sin(camera[0])]
-    assert np.dot(view, front) > 0.8
-    # a closed turntable object already has its rows along +z: (almost) no turn, default view
-    rotation, elev, azim = _preview_view(sphere_fit[1].surface.control_nets)
-    assert (rotation @ [0.0, 0.0, 1.0])[2] > 0.999
-    assert (elev, azim) == (20.0, -60.0)

@@ -100,6 +100,15 @@ def test_full_turn_grid_is_periodic_feeds_fit_and_processing_is_deterministic(no
         np.testing.assert_allclose(g.angles, np.arange(24) * 15.0)
     merged = live.merged_grid()
     assert merged.periodic and merged.valid_count > 0.5 * merged.points.size / 3
+
+    def rms(grid) -> float:
+        d = np.linalg.norm(grid.points[grid.valid] - [0.0, 0.0, RADIUS], axis=1) - RADIUS
+        return float(np.sqrt(np.mean(d**2)))
+
+    # the lasers sliced in the same planes and merged by height: no worse than the better laser
+    # (here better: where both see a point their noise averages out)
+    assert rms(merged) <= min(rms(live.laser_grid(k)) for k in (1, 2))
+    assert merged.heights is not None and np.all(np.diff(merged.heights) > 0)
     assert np.all(np.diff(merged.angles) > 0) and merged.angles[-1] - merged.angles[0] < 360.0
     uniform = live.merged_grid(heights=40)
     np.testing.assert_allclose(uniform.points[..., 2][uniform.valid], np.broadcast_to(uniform.heights[:, None], uniform.shape)[uniform.valid])
