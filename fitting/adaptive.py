@@ -45,7 +45,7 @@ from lasersurf.fitting.least_squares import hermite_weights, solve, vertex_map
 from lasersurf.fitting.options import FitOptions
 from lasersurf.fitting.stencil import assemble_nets, collapsed_rows, fill_holes, vertex_data
 from lasersurf.fitting.surface import BezierSurface, evaluate_nets
-from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_cells, trim
+from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_cells, suspect_cells, trim
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
@@ -424,14 +424,14 @@ class _Region:
         """Replace the vertex data by the least-squares fit of the samples (:mod:`.least_squares`).
 
         Unknowns: every datum of every vertex that is no T-junction, except on a collapsed row
-        (a pole), whose position and ``T_v`` stay (the pole must close). The pull goes to the
+        (a pole), whose position and ``T_v`` stay (the pole must close). All of them at every
+        pass: where the quadtree refines, the vertices around move too. The pull goes to the
         paper's stencil data.
         """
         count = len(self.vkey)
         names = ("position", "tu", "tv", "twist")
         data = np.stack([self.data[k] for k in names], axis=1)
         prior = np.stack([self.free[k] for k in names], axis=1)
-        data = np.where(self.derived[:, None, None], data, prior)
         free = np.ones((count, 4), dtype=bool)
         pole = self.poles[self.vrow]
         free[pole, 0] = False
@@ -797,7 +797,7 @@ def _emit(
             g[:, 3] -= wrap
         coverage = bridged_coverage(seg.cell_region, seg.cell_cut, k, options.bridge, periodic=grid.periodic)
         whole = BezierSurface(rf.nets, g, rf.levels, grid.shape, grid.periodic, grid.units)
-        coverage &= ~stray_cells(whole, coverage, *data, tolerance)
+        coverage &= ~stray_cells(whole, coverage, *data, tolerance, suspect_cells(seg, k))
         piece = trim(rf.nets, g, coverage, periodic=grid.periodic)
         nets.append(piece.nets)
         cells.append(piece.cells)

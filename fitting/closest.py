@@ -7,8 +7,8 @@ between regions. On each candidate patch the minimum over ``[0, 1]^2`` is found 
 Newton iterations with an Armijo line search (on ``f = |Q - x|^2 / 2``, Gauss-Newton's matrix
 where the Hessian is not positive definite; a variable on a bound whose gradient points out of
 the box is held there), from the sample's own grid parameter and from the point of a small lattice of the patch nearest
-to it (on neighbours always, on the own patch where the first solution lies on the patch's
-border or did not converge). A candidate
+to it (on neighbours always; on the own patch where that lattice point is nearer than the
+minimum found, or the first solution lies on the patch's border or did not converge). A candidate
 is skipped only when a lower bound of its distance (to the axis-aligned box
 of its control net, which holds the patch by the convex hull property) is no better than the
 best distance found. Each solution is checked for the first-order (KKT) conditions: ``r = Q - x``
@@ -29,7 +29,11 @@ from lasersurf.fitting.surface import CHUNK, BezierSurface, bernstein, evaluate_
 #: Cells on each side of a sample whose patches are candidates for its closest point.
 WINDOW = 2
 #: Points per side of the lattice whose nearest point seeds a second search on a patch.
-SEED_LATTICE = 6
+SEED_LATTICE = 8
+#: A sample farther from the surface than this fraction of its patch's size is searched again
+#: from a :data:`FINE_LATTICE` lattice.
+FAR_FRACTION = 0.125
+FINE_LATTICE = 24
 #: First-order test: ``|r . Q_u| <= KKT_COS |r| |Q_u|`` for a free direction (the distance is
 #: then within about ``KKT_COS^2 / 2 = 5e-9`` of its minimum, relatively).
 KKT_COS = 1e-4
@@ -210,20 +214,29 @@ def _project_chunk(
     return u, v, dist, kkt, initial
 
 
-def lattice_seeds(nets: np.ndarray, patch: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters of the point of a :data:`SEED_LATTICE` x :data:`SEED_LATTICE` lattice of each
-    patch nearest to its target: a start in the basin of the patch's global minimum."""
-    t = np.linspace(0.0, 1.0, SEED_LATTICE)
+def lattice_seeds(
+    nets: np.ndarray, patch: np.ndarray, targets: np.ndarray, *, size: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The point of a ``size`` x ``size`` lattice (default :data:`SEED_LATTICE`) of each target's
+    patch nearest to it: its parameters and its distance (a start in the basin of the patch's
+    global minimum, and an upper bound of it). Each patch's lattice is evaluated once."""
+    size = size or SEED_LATTICE
+    t = np.linspace(0.0, 1.0, size)
     basis = bernstein(t)[0]  # (L, 4)
+    used, inverse = np.unique(patch, return_inverse=True)
+    lattice = np.einsum("ia,nabk,jb->nijk", basis, nets[used], basis, optimize=True).reshape(len(used), -1, 3)
     u = np.empty(len(patch))
     v = np.empty(len(patch))
-    for start in range(0, len(patch), CHUNK // SEED_LATTICE):
-        sl = slice(start, start + CHUNK // SEED_LATTICE)
-        points = np.einsum("ia,nabk,jb->nijk", basis, nets[patch[sl]], basis, optimize=True)  # (n, L, L, 3)
-        d = points.reshape(len(points), -1, 3) - targets[sl, None, :]
-        k = np.argmin(np.einsum("npk,npk->np", d, d), axis=1)
-        u[sl], v[sl] = t[k // SEED_LATTICE], t[k % SEED_LATTICE]
-    return u, v
+    dist = np.empty(len(patch))
+    step = max(1, CHUNK // size**2)
+    for start in range(0, len(patch), step):
+        sl = slice(start, start + step)
+        d = lattice[inverse[sl]] - targets[sl, None, :]
+        d2 = np.einsum("npk,npk->np", d, d)
+        k = np.argmin(d2, axis=1)
+        u[sl], v[sl] = t[k // size], t[k % size]
+        dist[sl] = np.sqrt(d2[np.arange(len(k)), k])
+    return u, v, dist
 
 
 def _candidates(surface: BezierSurface, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
@@ -376,7 +389,7 @@ def surface_distance(
 
     def consider(
         sample: np.ndarray, patch: np.ndarray, u0: np.ndarray, v0: np.ndarray, seed: list[np.ndarray] | None = None
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, ...]:
         u, v, d, ok, d0 = project(nets, patch, targets[sample], u0, v0, scale=scale, seed=seed)
         # several pairs per sample: keep the smallest distance of each sample
         before = best[sample]
@@ -384,16 +397,18 @@ def surface_distance(
         win = (d == best[sample]) & (d < before)
         s = sample[win]
         best_patch[s], best_u[s], best_v[s], best_ok[s] = patch[win], u[win], v[win], ok[win]
-        return d0
+        return d0, u, v, ok
 
     # 1. the sample's own patch, from its own grid parameter
     r, c = own_cells(surface, rows, cols)
     own = surface.owner[r, c]
     has = np.flatnonzero(own >= 0)
+    own_edge = np.zeros(n, dtype=bool)  # the own patch's solution on its border, or unconverged
     if len(has):
         u0, v0 = local_parameters(surface, own[has], rows[has], cols[has])
         seed = tensor_seeds(surface, own[has], rows[has], cols[has])
-        parametric[has] = consider(has, own[has], u0, v0, seed)
+        parametric[has], ou, ov, ook = consider(has, own[has], u0, v0, seed)
+        own_edge[has] = (ou <= 0.0) | (ou >= 1.0) | (ov <= 0.0) | (ov >= 1.0) | ~ook
     # 2. every other candidate that could be closer. Only samples within `window` cells of their
     #    own patch's border (or without one) have other patches in their window; a candidate is
     #    skipped when the box of its control net (in the patch's own frame) is farther away than
@@ -409,14 +424,25 @@ def surface_distance(
     if len(sample):
         u0, v0 = local_parameters(surface, patch, rows[sample], cols[sample])
         consider(sample, patch, u0, v0)
-        u0, v0 = lattice_seeds(nets, patch, targets[sample])
+        u0, v0, _ = lattice_seeds(nets, patch, targets[sample])
         consider(sample, patch, u0, v0)
-    # 3. where the best point is on its patch's border or did not converge, the own patch again
-    #    from its lattice point nearest to the sample: guards against a wrong basin (a patch
-    #    curved enough to hold two minima)
-    edge = (best_u <= 0.0) | (best_u >= 1.0) | (best_v <= 0.0) | (best_v >= 1.0) | ~best_ok
-    again = np.flatnonzero(edge & (own >= 0))
-    if len(again):
-        u0, v0 = lattice_seeds(nets, own[again], targets[again])
-        consider(again, own[again], u0, v0)
+    # 3. the own patch again from its lattice point nearest to the sample, wherever that point is
+    #    nearer than the minimum found (another basin: a patch curved enough to hold two minima)
+    #    or the first solution lies on the patch's border or did not converge
+    if len(has):
+        lu, lv, ld = lattice_seeds(nets, own[has], targets[has])
+        again = (ld < best[has]) | own_edge[has]
+        if again.any():
+            consider(has[again], own[has][again], lu[again], lv[again])
+        # a sample far from the surface for the size of its patch can have a minimum in a basin
+        # narrower than that lattice: a finer one
+        corners = nets[:, [0, 0, 3, 3], [0, 3, 0, 3]]  # (P, 4, 3)
+        size = np.maximum(np.linalg.norm(corners[:, 3] - corners[:, 0], axis=1),
+                          np.linalg.norm(corners[:, 2] - corners[:, 1], axis=1))  # the patch's diagonal
+        far = has[best[has] > FAR_FRACTION * size[own[has]]]
+        if len(far):
+            lu, lv, ld = lattice_seeds(nets, own[far], targets[far], size=FINE_LATTICE)
+            finer = ld < best[far]
+            if finer.any():
+                consider(far[finer], own[far][finer], lu[finer], lv[finer])
     return Closest(best, best_patch, best_u, best_v, best_ok, parametric)

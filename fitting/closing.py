@@ -53,6 +53,12 @@ def mesh_measures(vertices: np.ndarray, triangles: np.ndarray) -> dict[str, Any]
     }  # fmt: skip
 
 
+def require_tube(grid: Any) -> None:
+    """Raise :class:`ClosingError` unless the grid can be closed: a full turn (before fitting)."""
+    if not grid.periodic:
+        raise ClosingError("--close needs a turntable scan (a periodic grid going all the way round); this grid is open")
+
+
 def closed_mesh(result: Any, *, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The main region's surface over its whole band of rows, capped top and bottom.
 
@@ -75,8 +81,7 @@ def closed_mesh(result: Any, *, step: float = 1.0) -> tuple[np.ndarray, np.ndarr
         The grid is not periodic, or its main region does not go all the way round.
     """
     grid = result.grid
-    if not grid.periodic:
-        raise ClosingError("--close needs a turntable scan (a periodic grid going all the way round); this grid is open")
+    require_tube(grid)
     main = result.leaf_regions == 0
     cells = result.leaf_cells[main]
     covered = np.zeros(grid.shape[1], dtype=bool)

@@ -132,6 +132,12 @@ class StepContents:
     units: str
 
 
+def require_occt() -> None:
+    """Raise the one-line :class:`StepExportError` naming the extra when OCP is missing (a check
+    to make before a long fit whose result is to be written as STEP)."""
+    _occt()
+
+
 def _occt() -> SimpleNamespace:
     """Import the OCP modules used here, or raise the one-line error naming the extra."""
     try:

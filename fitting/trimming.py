@@ -25,6 +25,9 @@ from scipy.sparse.csgraph import connected_components
 
 from lasersurf.fitting.surface import restrict_nets
 
+#: Cells around a cut or a gap in the coverage where the surface is checked for straying.
+STRAY_REACH = 3
+
 
 @dataclass(frozen=True, eq=False)
 class Trimmed:
@@ -138,12 +141,27 @@ def data_triangles(grid, seg) -> tuple[np.ndarray, np.ndarray]:
     return np.nan_to_num(grid.points.reshape(-1, 3)), triangles
 
 
-def stray_cells(surface, coverage: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, tolerance: float) -> np.ndarray:
+def suspect_cells(seg, region: int, *, reach: int = STRAY_REACH) -> np.ndarray:
+    """``(R - 1, K) bool``: cells within ``reach`` cells of where a region's surface may stray:
+    a cell with a cut edge, or not covered by the region (a hole, the data's border, another
+    region). Elsewhere the cell and its neighbours hold the region's samples all round, which
+    the fit follows."""
+    from scipy.ndimage import maximum_filter
+
+    weak = seg.cell_cut | (seg.cell_region != region)
+    mode = ("nearest", "wrap") if weak.shape[1] == seg.labels.shape[1] else "nearest"
+    return maximum_filter(weak, size=2 * reach + 1, mode=mode)
+
+
+def stray_cells(
+    surface, coverage: np.ndarray, vertices: np.ndarray, triangles: np.ndarray, tolerance: float,
+    suspect: np.ndarray | None = None,
+) -> np.ndarray:
     """Covered cells where the surface strays farther than ``tolerance`` from the data's triangles.
 
-    Each covered cell's surface is sampled at 5 x 5 points over it, borders included, and
-    measured against the triangles with open3d's ray-casting scene (exact point-to-triangle distances, in float32:
-    ample for a tolerance of a few thresholds).
+    Each covered (and ``suspect``) cell's surface is sampled at 3 x 3 points over it, borders
+    included, and measured against the triangles with open3d's ray-casting scene (exact
+    point-to-triangle distances, in float32: ample for a tolerance of a few thresholds).
 
     Parameters
     ----------
@@ -153,6 +171,8 @@ def stray_cells(surface, coverage: np.ndarray, vertices: np.ndarray, triangles: 
     vertices, triangles : arrays
         :func:`data_triangles`.
     tolerance : float
+    suspect : (R - 1, K) bool, optional
+        The cells to look at (:func:`suspect_cells`); default every covered cell.
 
     Returns
     -------
@@ -160,14 +180,13 @@ def stray_cells(surface, coverage: np.ndarray, vertices: np.ndarray, triangles: 
     """
     import open3d as o3d  # the ray-casting scene; loaded only when a fit is trimmed
 
-    rr, cc = np.nonzero(coverage)
+    look = coverage if suspect is None else coverage & suspect
+    rr, cc = np.nonzero(look)
     if len(rr) == 0 or len(triangles) == 0:
         return np.zeros_like(coverage)
-    t = np.linspace(0.0, 1.0, 5)
+    t = np.clip(np.linspace(0.0, 1.0, 5), 1e-9, 1 - 1e-9)  # just inside the cell: its own patch is evaluated
     du, dv = (x.ravel() for x in np.meshgrid(t, t, indexing="ij"))
     n = len(du)
-    # just inside the cell, so that its own patch is evaluated at its borders
-    du, dv = np.clip(du, 1e-9, 1 - 1e-9), np.clip(dv, 1e-9, 1 - 1e-9)
     points = surface(np.repeat(rr, n) + np.tile(du, len(rr)), np.repeat(cc, n) + np.tile(dv, len(rr)))
     centre = vertices[np.unique(triangles)].mean(axis=0)
     scene = o3d.t.geometry.RaycastingScene()

@@ -10,6 +10,7 @@ A file may hold any of these tables (defaults apply to the rest)::
     [reconstruction]   heights, mask_to_crop
     [fit]              fitting.options.FitOptions
     [simulation]       preset, object, object_size_mm, noise, seed
+    [output]           close (a watertight mesh), step (surface.step)
 
 An unknown table or key, a wrong type or a value out of range is a :class:`ConfigError` naming
 the file, the key and what is allowed.
@@ -62,6 +63,14 @@ class ReconstructionOptions:
 
 
 @dataclass(frozen=True)
+class OutputConfig:
+    """What a scan or replay writes beside the surface: a closed mesh, a STEP file."""
+
+    close: bool = False
+    step: bool = False
+
+
+@dataclass(frozen=True)
 class SimulationConfig:
     preset: str = field(default="ciclop", metadata=limits(choices=("ciclop", "ciclop_small")))
     object: str = "vase"
@@ -82,6 +91,7 @@ class ScannerConfig:
     reconstruction: ReconstructionOptions = field(default_factory=ReconstructionOptions)
     fit: FitOptions = field(default_factory=FitOptions)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Every table as plain TOML/JSON values (``None`` fields left out)."""
@@ -114,6 +124,7 @@ SECTIONS: dict[str, type] = {
     "reconstruction": ReconstructionOptions,
     "fit": FitOptions,
     "simulation": SimulationConfig,
+    "output": OutputConfig,
 }
 
 

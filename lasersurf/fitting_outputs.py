@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import asdict
 import time
 from pathlib import Path
 from typing import Any
@@ -17,9 +18,10 @@ import numpy as np
 
 from lasersurf.fitting import FitOptions, FitResult, Grid, LevelStats, fit
 from lasersurf.fitting.atomic_file import atomic_write
-from lasersurf.fitting.closing import closed_mesh, mesh_measures
+from lasersurf.fitting.closing import closed_mesh, mesh_measures, require_tube
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.preview import write_preview
+from lasersurf.fitting.step_export import require_occt, write_step
 from lasersurf.fitting.surface_io import write_mesh, write_surface_json, write_surface_obj
 from lasersurf.fitting.synthetic import BUILTINS, builtin
 
@@ -70,6 +72,10 @@ def fit_grid(
 ) -> tuple[FitResult, dict[str, Any]]:
     """Fit ``grid``; write surface.json, surface.obj, the mesh, preview.png (and surface.step);
     return the result and the fit report (``warning`` set when samples remain over the threshold)."""
+    if step_file:
+        require_occt()  # the missing extra is said before the fit, not after
+    if close:
+        require_tube(grid)
     start = time.perf_counter()
     result = fit(grid, options, progress=log_level)
     report = {"input": input_report(grid, input_path), **result.report()}
@@ -113,9 +119,7 @@ def write_outputs(
     info: dict[str, Any] = {"file": f"mesh.{mesh_format}", "vertices": len(vertices), "triangles": len(triangles),
                             **mesh_measures(vertices, triangles)}
     if step_file:
-        from lasersurf.fitting.step_export import write_step
-
         summary = write_step(surface.oriented_nets(), outdir / "surface.step", units=result.grid.units)
-        info["step"] = summary.to_dict() if hasattr(summary, "to_dict") else dict(vars(summary))
+        info["step"] = {**asdict(summary), "path": summary.path.name}
     write_preview(result, outdir / "preview.png", cloud=cloud, title=f"{surface.patch_count} patches")
     return info

@@ -110,7 +110,10 @@ def finish(
     }
     seconds = {"reconstruction": recon.seconds + time.perf_counter() - t0}
     t1 = time.perf_counter()
-    result, fit_report = fit_grid(grid, outdir, input_path=str(written["grid"]), options=config.fit, cloud=cloud)
+    result, fit_report = fit_grid(
+        grid, outdir, input_path=str(written["grid"]), options=config.fit, cloud=cloud, step_file=config.output.step,
+        close=config.output.close,
+    )
     seconds["fit"] = time.perf_counter() - t1
     scan["seconds"] = {**scan.get("seconds", {}), **seconds}
     report: dict[str, Any] = {"scan": scan, "fit": fit_report}

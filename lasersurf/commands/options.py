@@ -17,6 +17,10 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, metavar="FILE", help="configuration TOML (see configs/)")
     parser.add_argument("--steps", type=int, metavar="N", help="steps per revolution (overrides [plan])")
     parser.add_argument("--threshold", type=float, metavar="EPS", help="fit threshold, mm (overrides [fit])")
+    parser.add_argument("--close", action="store_const", const=True, default=None,
+                        help="also cap the top and bottom: mesh.ply/.stl watertight (printable)")
+    parser.add_argument("--step", dest="step_file", action="store_const", const=True, default=None,
+                        help="also write surface.step for CAD (needs the optional extra 'cad')")
 
 
 def config_from_args(args: argparse.Namespace) -> ScannerConfig:
@@ -33,13 +37,16 @@ class Overrides:
 
     steps: int | None = None
     threshold: float | None = None
+    close: bool | None = None
+    step: bool | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Overrides:
-        return cls(steps=args.steps, threshold=args.threshold)
+        return cls(steps=args.steps, threshold=args.threshold, close=args.close, step=args.step_file)
 
     def __call__(self, config: ScannerConfig) -> ScannerConfig:
         config = config.override("plan", steps_per_revolution=self.steps)
+        config = config.override("output", close=self.close, step=self.step)
         return config.override("fit", threshold=self.threshold)
 
 
@@ -71,3 +78,5 @@ def log_summary(report: dict[str, Any], outdir: Path) -> None:
         acc = report["accuracy"]
         line += f"; cloud RMS {acc['cloud']['rms']:.3g} mm and surface RMS {acc['surface']['rms']:.3g} mm to the true object"
     logging.getLogger("lasersurf").info("%s; outputs in %s", line, outdir)
+    if "warning" in report["fit"]:
+        logging.getLogger("lasersurf").warning("warning: %s", report["fit"]["warning"])

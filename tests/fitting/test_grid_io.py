@@ -398,7 +398,7 @@ def good_arrays() -> dict:
         ({"points": np.full((5, 5, 3), np.nan)}, "no valid sample"),
         ({"points": np.zeros((3, 5, 3))}, "at least 4 x 4"),
         ({"points": np.array([[["a"] * 3] * 4] * 4)}, "real float array"),
-        ({"angles": np.zeros(3)}, "angles must be 7 finite numbers"),
+        ({"angles": np.zeros(3)}, r"angles must be finite numbers of shape \(7,\)"),
     ],
 )
 def test_malformed_npz(tmp_path: Path, change: dict, match: str) -> None:

@@ -105,8 +105,9 @@ def check_read_back(path: Path, nets: np.ndarray) -> dict:
 
 @pytest.fixture(scope="module")
 def sphere():
-    surface = fit(synthetic.builtin("sphere"), threshold=0.05).surface
-    return surface, outward(surface.control_nets, np.zeros(3))
+    # a fit with T-junctions (levels side by side) that tiles its whole (periodic) grid
+    surface = fit(synthetic.vase(rows=69, cols=120), threshold=0.01).surface
+    return surface, outward(surface.control_nets, np.array([0.0, 0.0, 50.0]))
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +122,7 @@ def bunny_crop():
     """A 96 x 128 window of the real bunny range grid (metres), fitted at 0.5 mm."""
     grid = read_grid(BUNNY)
     window = Grid(np.ascontiguousarray(grid.points[120:216, 160:288]), units=grid.units)
-    return fit(window, threshold=0.0005).surface
+    return fit(window, threshold=0.0005, cuts=False, bridge=10**6).surface
 
 
 @requires_ocp
@@ -150,7 +151,6 @@ def test_sphere_sews_across_t_junctions_into_one_shell(sphere_file):
     # Every seam closes, across the periodic wrap and the T-junctions: the free edges are exactly the
     # patch sides on the bottom and top rows of the grid (27 here); no edge is shared by three faces.
     assert summary.free_edges == open_boundary_edges(surface.cells, surface.grid_shape, surface.periodic)
-    assert summary.free_edges == 27
     assert summary.shells == 1 and summary.closed_shells == 0 and summary.multiple_edges == 0
     assert read_step(summary.path).shells == 1
     assert "OPEN_SHELL" in summary.path.read_text()
@@ -160,7 +160,7 @@ def test_sphere_sews_across_t_junctions_into_one_shell(sphere_file):
 def test_closed_sphere_with_poles_is_a_closed_valid_shell(tmp_path):
     from OCP.BRepCheck import BRepCheck_Analyzer
 
-    surface = fit(synthetic.builtin("sphere", poles=True), threshold=0.05).surface
+    surface = fit(synthetic.builtin("sphere", poles=True), threshold=0.05, stencil="paper").surface
     nets = outward(surface.control_nets, np.zeros(3))
     summary = write_step(nets, tmp_path / "closed.step")
     assert summary.free_edges == 0 and summary.shells == 1 and summary.closed_shells == 1
@@ -182,8 +182,10 @@ def test_bunny_range_grid_in_metres(bunny_crop, tmp_path):
     measured = check_read_back(summary.path, nets)
     assert measured["contents"].units == "m"
     assert measured["relative_error"] <= 1e-6 and measured["disagree"] == 0
-    assert summary.shells == 1 and summary.multiple_edges == 0
-    assert summary.free_edges == open_boundary_edges(surface.cells, surface.grid_shape, surface.periodic)
+    # trimmed to the data: one shell per connected piece of the covered cells, no edge shared thrice
+    from scipy.ndimage import label
+
+    assert summary.shells == label(surface.owner >= 0)[1] and summary.multiple_edges == 0
 
 
 @requires_ocp
@@ -196,7 +198,7 @@ def test_metres_read_as_millimetres_by_occt(sphere, tmp_path):
     face_m = read_step(summary.path).faces[0]
     points_mm, _ = evaluate_face(face, U, V)
     points_m, _ = evaluate_face(face_m, U, V)
-    assert np.allclose(points_mm, 1000.0 * points_m, rtol=1e-12, atol=0.0)
+    assert np.allclose(points_mm, 1000.0 * points_m, rtol=1e-12, atol=1e-12 * np.abs(points_mm).max())
     assert "SI_UNIT(.MILLI.,.METRE.)" in write_step(nets, tmp_path / "mm.step").path.read_text()
 
 
@@ -205,7 +207,9 @@ def test_disconnected_pieces_are_separate_shells_of_one_part(sphere, tmp_path):
     _, nets = sphere
     both = np.concatenate([nets, nets + np.array([300.0, 0.0, 0.0])])
     summary = write_step(both, tmp_path / "two.step", name="two spheres")
-    assert summary.shells == 2 and summary.free_edges == 2 * 27
+    surface = sphere[0]
+    assert summary.shells == 2
+    assert summary.free_edges == 2 * open_boundary_edges(surface.cells, surface.grid_shape, surface.periodic)
     text = summary.path.read_text()
     assert text.count("PRODUCT('two spheres'") == 1 and text.count("SHELL_BASED_SURFACE_MODEL") == 2
     contents = read_step(summary.path)

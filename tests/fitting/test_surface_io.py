@@ -78,7 +78,7 @@ def test_json_round_trip_is_exact(tmp_path: Path, sphere_fit) -> None:
     np.testing.assert_array_equal(doc["cells"], surface.cells)
     np.testing.assert_array_equal(doc["levels"], surface.levels)
     np.testing.assert_array_equal(doc["regions"], surface.regions)
-    assert doc["orientation"] == surface.orientation
+    np.testing.assert_array_equal(doc["orientation"], surface.orientation)
     assert doc["grid_shape"] == surface.grid_shape and doc["periodic"] is True and doc["units"] == "mm"
     assert doc["extra"] == {"threshold": 0.02, "levels": [0, 1, 2], "name": "s"}
     fields = ("control_nets", "cells", "levels", "grid_shape", "periodic", "units", "regions", "orientation")
@@ -97,7 +97,7 @@ def test_json_round_trip_is_exact(tmp_path: Path, sphere_fit) -> None:
     [
         (lambda d: d.update(format="other"), "expected format 'lasersurf.bezier_surface', got 'other'"),
         (lambda d: d.update(version=1), "expected version 2, got 1"),
-        (lambda d: d.update(orientation=0), "orientation must be 1 or -1"),
+        (lambda d: d["patches"][0].update(orientation=0), "orientation must be 1 or -1"),
         (lambda d: d["patches"][0].pop("region"), "malformed patches"),
         (lambda d: d.pop("grid_shape"), "missing field"),
         (lambda d: d.update(degree=[2, 3]), "expected degree"),
@@ -194,10 +194,10 @@ def obj_evaluate(points: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray
 
 
 def flipped(surface: BezierSurface) -> BezierSurface:
-    """The same patches with the other side out."""
+    """The same patches with the other side out (every other patch: per-patch orientation)."""
     return BezierSurface(
         surface.control_nets, surface.cells, surface.levels, surface.grid_shape, surface.periodic, surface.units,
-        regions=surface.regions, orientation=-surface.orientation,
+        regions=surface.regions, orientation=np.where(np.arange(surface.patch_count) % 2 == 0, -1, 1) * surface.orientation,
     )
 
 
@@ -212,12 +212,13 @@ def test_obj_parsed_back_evaluates_to_the_surface(tmp_path: Path, cubic_surface,
     rng = np.random.default_rng(1)
     s, t = rng.uniform(0, 1, 50), rng.uniform(0, 1, 50)
     # orientation 1: OBJ u runs along grid columns (our v), OBJ v along grid rows (our u); -1: swapped
-    ours = (t, s) if surface.orientation == 1 else (s, t)
     for k, refs in enumerate(surfaces):
+        ours = (t, s) if surface.orientation[k] == 1 else (s, t)
         got = obj_evaluate(vertices[refs], s, t)
         want = surface.evaluate(np.full(50, k), *ours)[0]
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     # the check is sensitive to the order: reading the refs transposed gives another surface
+    ours = (t, s) if surface.orientation[0] == 1 else (s, t)
     transposed = vertices[surfaces[0]].reshape(4, 4, 3).transpose(1, 0, 2).reshape(16, 3)
     assert np.abs(obj_evaluate(transposed, s, t) - surface.evaluate(np.zeros(50, int), *ours)[0]).max() > 1e-3
 
@@ -233,7 +234,7 @@ def test_obj_front_is_the_surface_orientation(tmp_path: Path, cubic_surface: Bez
         du = (obj_evaluate(p, half + h, half) - obj_evaluate(p, half - h, half))[0]
         dv = (obj_evaluate(p, half, half + h) - obj_evaluate(p, half, half - h))[0]
         _, qu, qv = surface.evaluate(np.array([k]), half, half, order=1)
-        outward = surface.orientation * np.cross(qv[0], qu[0])
+        outward = surface.orientation[k] * np.cross(qv[0], qu[0])
         assert np.dot(np.cross(du, dv), outward) > 0
 
 

@@ -29,7 +29,7 @@ def test_defaults_without_a_file() -> None:
         ("[fitt]\n", "unknown table [fitt]"),
         ("[fit]\nthreshhold = 1\n", "[fit] unknown key 'threshhold'; expected one of threshold"),
         ("[fit]\nthreshold = 'a'\n", "[fit] threshold: expected a number"),
-        ("[fit]\nthreshold = -1\n", "[fit] threshold: expected a number in (0.0, 1000000.0], got -1"),
+        ("[fit]\nthreshold = -1\n", "[fit] threshold: expected a number in (0, 1000000], got -1"),
         ("[fit]\ninitial = [3]\n", "[fit] initial: expected two integers"),
         ("[fit]\nplane = 'ransac'\n", "[fit] plane: expected one of tls, paper"),
         ("[board]\nbaudrate = 1234\n", "[board] baudrate: expected one of 9600"),

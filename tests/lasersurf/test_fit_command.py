@@ -11,6 +11,7 @@ import cv2
 import open3d as o3d
 import pytest
 
+from lasersurf.fitting import Grid
 from lasersurf.fitting.grid_io import write_grid
 from lasersurf.fitting.surface_io import read_surface_json
 from lasersurf.fitting.synthetic import sphere
@@ -23,16 +24,19 @@ def test_fit_writes_every_output(tmp_path: Path, capsys: pytest.CaptureFixture[s
     out = tmp_path / "out"
     assert main(["fit", str(grid_path), "-o", str(out), "--threshold", "0.05", "--initial", "3x6"]) == 0
     report = json.loads((out / "report.json").read_text())
-    assert set(report) == {"input", "params", "levels", "final", "seconds"}
+    assert set(report) == {"input", "params", "levels", "passes", "cuts", "final", "mesh", "seconds"}
     assert report["input"] == {
         "path": str(grid_path), "rows": 31, "cols": 63, "periodic": True, "valid_points": 31 * 63, "units": "mm",
     }
     assert report["params"]["initial"] == [3, 6] and report["params"]["plane"] == "tls"
     assert [lv["accumulated_points"] for lv in report["levels"][:2]] == [24, 84]
-    level_keys = {"level", "new_points", "accumulated_points", "squares", "accepted", "max_error", "rms_error", "seconds"}
+    level_keys = {"level", "depth", "new_points", "accumulated_points", "squares", "accepted", "max_error", "rms_error",
+                  "seconds"}
     assert all(level_keys <= set(lv) for lv in report["levels"])
     final = report["final"]
     assert final["max_error"] <= 0.05 and final["unaccepted"] == 0 and final["g1_max_angle_deg"] <= 0.05
+    assert final["over_threshold"] == 0 and "warning" not in report
+    assert [lv["level"] for lv in report["levels"]] == list(range(len(report["levels"])))  # by depth
     surface = read_surface_json(out / "surface.json")
     assert len(surface["control_nets"]) == final["patches"]
     obj = (out / "surface.obj").read_text()
@@ -42,7 +46,7 @@ def test_fit_writes_every_output(tmp_path: Path, capsys: pytest.CaptureFixture[s
     preview = cv2.imread(str(out / "preview.png"))
     assert preview is not None and preview.shape[0] > 200 and preview.shape[1] > 400
     err = capsys.readouterr().err
-    assert "level 0:" in err and "patches" in err  # progress per level
+    assert "pass 0 (depth 0):" in err and "patches" in err  # progress per pass
 
 
 def test_fit_builtin_with_stl_mesh(tmp_path: Path) -> None:
@@ -58,7 +62,9 @@ def test_fit_builtin_with_stl_mesh(tmp_path: Path) -> None:
         (["fit", "missing.npz", "--threshold", "0.1"], "missing.npz"),
         (["fit", "builtin:teapot", "--threshold", "0.1"], "unknown built-in grid"),
         (["fit", "builtin:sphere", "--threshold", "-2"], "threshold"),
-        (["fit", "builtin:sphere", "--threshold", "0.1", "--initial", "50x6"], "does not fit"),
+        (["fit", "builtin:sphere", "--threshold", "0.1", "--initial", "50x6"], "do not fit"),
+        (["fit", "builtin:sphere", "--threshold", "0"], "threshold"),
+        (["fit", "builtin:plane_wave", "--threshold", "0.1", "--close"], "--close needs a turntable scan"),
         (["fit", "truncated.ply", "--threshold", "0.1"], "truncated.ply"),
     ],
 )
@@ -82,6 +88,82 @@ def test_output_folder_that_is_a_file_is_a_one_line_error(tmp_path: Path, capsys
     assert main(["fit", "builtin:sphere", "-o", str(blocker), "--threshold", "0.1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"lasersurf fit: error: File exists: {blocker}"]  # checked before any fitting
+
+
+def test_samples_over_the_threshold_are_said_last_and_in_the_report(tmp_path: Path, capsys) -> None:
+    grid = sphere(noise=0.02, rng=1)
+    points = grid.points.copy()
+    points[[5, 12, 20], [3, 30, 50]] *= 1.04  # spikes no square reaches at the depth allowed
+    write_grid(Grid(points, periodic=True), tmp_path / "spiky.npz")
+    out = tmp_path / "out"
+    args = ["fit", str(tmp_path / "spiky.npz"), "-o", str(out), "--threshold", "0.05", "--max-depth", "2", "--no-cuts"]
+    assert main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    final = report["final"]
+    assert final["over_threshold"] >= 3 and final["p99_error"] > 0 and final["max_error"] > 0.05
+    assert f"{final['over_threshold']} of {final['fitted_samples']} samples" in report["warning"]
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("lasersurf: warning:") or "warning:" in last
+    assert str(final["over_threshold"]) in last
+
+
+def test_close_writes_a_watertight_outward_mesh(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    assert main(["-q", "fit", "builtin:vase", "-o", str(out), "--threshold", "0.05", "--close", "--mesh-format", "stl"]) == 0
+    mesh = o3d.io.read_triangle_mesh(str(out / "mesh.stl"))
+    mesh.merge_close_vertices(1e-6)
+    assert mesh.is_edge_manifold() and mesh.is_watertight()
+    assert mesh.get_volume() > 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["mesh"]["watertight"] and report["mesh"]["volume"] > 0
+
+
+def test_step_file_reads_back_with_one_face_per_patch(tmp_path: Path) -> None:
+    pytest.importorskip("OCP")
+    import numpy as np
+
+    from lasersurf.fitting.step_export import evaluate_face, face_parameter_bounds, read_step
+    from lasersurf.fitting.surface import evaluate_nets
+
+    out = tmp_path / "out"
+    assert main(["-q", "fit", "builtin:sphere", "-o", str(out), "--threshold", "0.05", "--step"]) == 0
+    surface = read_surface_json(out / "surface.json")
+    step = read_step(out / "surface.step")
+    assert len(step.faces) == len(surface["control_nets"])
+    scale = float(np.ptp(surface["control_nets"].reshape(-1, 3), axis=0).max())
+    nets = np.where((surface["orientation"] == 1)[:, None, None, None], np.swapaxes(surface["control_nets"], 1, 2),
+                    surface["control_nets"])  # as written: Q_u x Q_v outwards
+    t = np.linspace(0.1, 0.9, 5)
+    uu, vv = (x.ravel() for x in np.meshgrid(t, t, indexing="ij"))
+    centres = evaluate_nets(nets, np.full(len(nets), 0.5), np.full(len(nets), 0.5))[0]
+    for face in step.faces[:: max(1, len(step.faces) // 7)]:
+        u0, u1, v0, v1 = face_parameter_bounds(face)
+        middle = evaluate_face(face, [0.5 * (u0 + u1)], [0.5 * (v0 + v1)])[0][0]
+        k = int(np.argmin(np.linalg.norm(centres - middle, axis=1)))  # sewing may reorder the faces
+        points, normals = evaluate_face(face, u0 + uu * (u1 - u0), v0 + vv * (v1 - v0))
+        want, qu, qv = evaluate_nets(np.repeat(nets[k][None], len(uu), axis=0), uu, vv, order=1)
+        assert np.abs(points - want).max() <= 1e-6 * scale
+        assert (np.einsum("nk,nk->n", normals, np.cross(qu, qv)) > 0).all()
+    report = json.loads((out / "report.json").read_text())
+    assert report["mesh"]["step"]["faces"] == len(step.faces)
+
+
+def test_step_without_the_extra_is_one_line_before_fitting(tmp_path: Path, capsys, monkeypatch) -> None:
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_ocp(name, *args, **kwargs):
+        if name == "OCP" or name.startswith("OCP."):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ocp)
+    assert main(["fit", "builtin:sphere", "-o", str(tmp_path / "out"), "--threshold", "0.05", "--step"]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert len(errors) == 1 and "pip install 'lasersurf[cad]'" in errors[0] and "pass 0" not in err  # before fitting
+    assert not (tmp_path / "out" / "report.json").exists()
 
 
 def test_console_entry_points_run() -> None:
