@@ -103,6 +103,8 @@ class PtyServer:
                     try:
                         data = os.read(master, 4096)
                         opened = True
+                    except BlockingIOError:  # readable, yet nothing there by the time we read
+                        opened = True
                     except OSError as exc:  # EIO: no program has the slave open
                         if exc.errno != errno.EIO:
                             raise
