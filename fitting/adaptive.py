@@ -868,7 +868,7 @@ def orient(surface: BezierSurface, grid: Grid) -> BezierSurface:
     else:
         centre = grid.points[grid.valid].mean(axis=0)
         flux = float(np.einsum("nk,nk->n", normal, q - centre).sum())
-        orientation = 1 if flux >= 0 else -1
+        orientation = np.full(count, 1 if flux >= 0 else -1)
     return BezierSurface(
         surface.control_nets, surface.cells, surface.levels, surface.grid_shape, surface.periodic, surface.units,
         regions=surface.regions, orientation=orientation,

@@ -94,7 +94,7 @@ def closed_mesh(result: Any, *, step: float = 1.0) -> tuple[np.ndarray, np.ndarr
         )
     tube = BezierSurface(
         result.leaf_nets[main], cells, result.leaf_levels[main], grid.shape, True, grid.units,
-        orientation=result.surface.orientation[result.surface.regions == 0][0] if result.surface.patch_count else 1,
+        orientation=np.asarray(result.surface.orientation[result.surface.regions == 0][:1].sum() or 1),
     )
     vertices, triangles = tube.tessellate(step=step)
     return _cap(vertices, triangles, scale=grid.extent())

@@ -77,7 +77,7 @@ class Segmentation:
     small: np.ndarray
     cell_region: np.ndarray
     cell_cut: np.ndarray
-    trimmed: np.ndarray | None = None
+    trimmed: np.ndarray = None  # type: ignore[assignment]  # None: nothing trimmed (set in __post_init__)
 
     def __post_init__(self) -> None:
         if self.trimmed is None:
@@ -331,7 +331,7 @@ def _folds(d: np.ndarray, length: np.ndarray, cos_fold: float, *, axis: int, per
     cos = np.einsum("...k,...k->...", unit, prev)
     fold = cos < cos_fold
     if not periodic:
-        first = [slice(None)] * fold.ndim
+        first: list[slice | int] = [slice(None)] * fold.ndim
         first[axis] = 0
         fold[tuple(first)] = False
     return fold

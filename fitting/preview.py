@@ -271,7 +271,7 @@ def _view(nets: np.ndarray, orientation: np.ndarray) -> np.ndarray:
     up = su / (np.linalg.norm(su) or 1.0)
     front = (np.cross(sv, (nets[:, 3] - nets[:, 0]).mean(axis=1)) * np.asarray(orientation)[:, None]).sum(axis=0)
     front = front - np.dot(front, up) * up
-    if np.linalg.norm(front) < 1e-9 * max(np.linalg.norm(su), 1e-300):
+    if float(np.linalg.norm(front)) < 1e-9 * max(float(np.linalg.norm(su)), 1e-300):
         front = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     front /= np.linalg.norm(front)
     # look a little from above: tilt the view direction 20 degrees towards up
@@ -288,7 +288,7 @@ def _project(points: np.ndarray, view: np.ndarray, *, reference: np.ndarray | No
     p = points @ view.T
     ref = p if reference is None else reference @ view.T
     lo, hi = ref[:, :2].min(axis=0), ref[:, :2].max(axis=0)
-    span = float(np.max(hi - lo)) or 1.0
+    span = float((hi - lo).max()) or 1.0
     s = (PANEL - 60) / span
     centre = (lo + hi) / 2
     x = PANEL / 2 + (p[:, 0] - centre[0]) * s

@@ -83,8 +83,8 @@ def vertex_data(
     radius: int = 3,
     degree: int = 3,
     poles: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Position, tangent plane normal and in-plane derivatives of new vertices.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Position, tangent plane normal, in-plane derivatives and twist of new vertices.
 
     A weighted polynomial ``X(i + di, j + dj) ~ a0 + a1 di + a2 dj + ...`` of ``degree`` (2 or 3)
     over the ``(2 radius + 1)^2`` window gives the derivatives (cubic by default: its derivative
@@ -120,6 +120,8 @@ def vertex_data(
         Unit normal of the tangent plane, oriented as ``T_u x T_v``.
     tu, tv : (V, 3) float
         Derivatives per grid index along rows and columns, in the tangent plane.
+    twist : (V, 3) float
+        The cross derivative ``d2X / drow dcol`` of the local fit.
     """
     if plane not in PLANES:
         raise FitParameterError(f"plane must be one of {PLANES}, got {plane!r}")

@@ -181,14 +181,15 @@ class BezierSurface:
     grid_shape: tuple[int, int]
     periodic: bool
     units: str = "mm"
-    regions: np.ndarray | None = None
-    orientation: np.ndarray | int = 1
+    regions: np.ndarray = None  # type: ignore[assignment]  # None: all 0 (set in __post_init__)
+    orientation: np.ndarray = 1  # type: ignore[assignment]  # one value for all (made per patch)
 
     def __post_init__(self) -> None:
         nets = np.asarray(self.control_nets, dtype=np.float64)
         cells = np.asarray(self.cells, dtype=np.int64)
         levels = np.asarray(self.levels, dtype=np.int64)
         regions = np.zeros(len(nets), dtype=np.int64) if self.regions is None else np.asarray(self.regions, dtype=np.int64)
+        # (np.int64 arrays from here on: the type annotations say what the fields hold after this)
         if nets.ndim != 4 or nets.shape[1:] != (4, 4, 3):
             raise FitParameterError(f"control nets must have shape (P, 4, 4, 3), got {nets.shape}")
         if cells.shape != (len(nets), 4) or levels.shape != (len(nets),) or regions.shape != (len(nets),):

@@ -191,11 +191,12 @@ def stray_cells(
     centre = vertices[np.unique(triangles)].mean(axis=0)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor((vertices - centre).astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32))
+        o3d.core.Tensor((vertices - centre).astype(np.float32)),  # type: ignore[call-overload]  # stubs miss numpy
+        o3d.core.Tensor(triangles.astype(np.uint32)),  # type: ignore[call-overload]
     )
     finite = np.isfinite(points).all(axis=1)
     distance = np.full(len(points), np.inf)
-    query = o3d.core.Tensor((points[finite] - centre).astype(np.float32))
+    query = o3d.core.Tensor((points[finite] - centre).astype(np.float32))  # type: ignore[call-overload]
     distance[finite] = scene.compute_distance(query).numpy()
     far = (distance > tolerance).reshape(-1, n).any(axis=1)
     out = np.zeros_like(coverage)

@@ -302,7 +302,8 @@ def _animal_mesh(voxel: float) -> tuple[np.ndarray, np.ndarray]:
         d = _smooth_union(d, _capsule(p, a, b, 4.0), 3.0)
     for a, b in tail:
         d = _smooth_union(d, _capsule(p, a, b, 2.6), 2.0)
-    mesh = o3d.t.geometry.TriangleMesh.create_isosurfaces(o3d.core.Tensor(np.ascontiguousarray(-d, dtype=np.float32)))
+    volume = o3d.core.Tensor(np.ascontiguousarray(-d, dtype=np.float32))  # type: ignore[call-overload]  # stubs miss numpy
+    mesh = o3d.t.geometry.TriangleMesh.create_isosurfaces(volume)
     v = mesh.vertex.positions.numpy().astype(np.float64) * voxel + lo
     t = mesh.triangle.indices.numpy().astype(np.int32)
     legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
