@@ -322,8 +322,14 @@ def test_fit_is_deterministic_and_independent_of_the_threads():
         fit(vase(), threshold=0.03, workers=0)
 
 
-def test_mesh_normals_point_out_of_a_turntable_object():
-    result = fit(vase(), threshold=0.05)
+@pytest.mark.parametrize("clockwise", [False, True])
+@pytest.mark.parametrize("viewpoints", [False, True])
+def test_mesh_normals_point_out_of_a_turntable_object(clockwise, viewpoints):
+    grid = vase()
+    points = grid.points[:, ::-1] if clockwise else grid.points  # the columns the other way round
+    angles = np.linspace(0, 2 * np.pi, grid.shape[1], endpoint=False)[::-1 if clockwise else 1]
+    view = np.stack([300 * np.cos(angles), 300 * np.sin(angles), np.full_like(angles, 50.0)], axis=1)
+    result = fit(Grid(points, periodic=True, viewpoints=view if viewpoints else None), threshold=0.05)
     vertices, triangles = result.tessellate()
     a, b, c = (vertices[triangles[:, k]] for k in range(3))
     normals = np.cross(b - a, c - a)
@@ -331,6 +337,22 @@ def test_mesh_normals_point_out_of_a_turntable_object():
     radial = centre.copy()
     radial[:, 2] = 0.0
     assert np.mean(np.einsum("nk,nk->n", normals, radial) > 0) > 0.99
+
+
+def test_a_range_image_faces_its_scanner(bunny):
+    from scipy.ndimage import binary_erosion
+
+    grid, result = bunny
+    # the sheet a range scanner saw bulges towards it: its silhouette falls away from the viewer
+    valid = grid.valid
+    inner, border = binary_erosion(valid, iterations=8), valid & ~binary_erosion(valid, iterations=2)
+    z = grid.points[..., 2]
+    towards = np.sign(z[inner].mean() - z[border].mean())
+    s = result.surface
+    half = np.full(s.patch_count, 0.5)
+    _, qu, qv = s.evaluate(np.arange(s.patch_count), half, half, order=1)
+    outward = np.cross(qv, qu) * s.orientation[:, None]
+    assert np.mean(np.sign(outward[:, 2]) == towards) > 0.9
 
 
 def test_quantile_criterion_tolerates_that_many_outliers_per_square():

@@ -82,6 +82,39 @@ def test_user_mistakes_give_one_line_and_exit_2(tmp_path: Path, capsys, monkeypa
     assert not (tmp_path / "out" / "report.json").exists()
 
 
+def _npz(path: Path, points) -> Path:
+    import numpy as np
+
+    np.savez(path, points=np.asarray(points, dtype=np.float64), periodic=np.array(False))
+    return path
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("all_nan", "no valid sample"),
+        ("one_wide", "at least 4 x 4"),
+        ("all_cuts", "no region of the 20 x 20 grid can be fitted"),
+    ],
+)
+def test_grids_that_cannot_be_fitted_give_one_line_and_nothing_written(tmp_path: Path, capsys, name, message) -> None:
+    import numpy as np
+
+    i, j = np.meshgrid(np.arange(20.0), np.arange(20.0), indexing="ij")
+    points = {
+        "all_nan": np.full((10, 10, 3), np.nan),
+        "one_wide": np.zeros((1, 10, 3)),
+        "all_cuts": np.stack([i, j, 50.0 * ((i + j) % 2)], axis=-1),  # every edge a depth jump
+    }[name]
+    grid = _npz(tmp_path / f"{name}.npz", points)
+    out = tmp_path / "out"
+    assert main(["fit", str(grid), "-o", str(out), "--threshold", "0.1"]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert len(errors) == 1 and message in errors[0] and "Traceback" not in err
+    assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
 def test_output_folder_that_is_a_file_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     blocker = tmp_path / "out"
     blocker.write_text("not a folder")
