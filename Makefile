@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/lasersurf scan --simulate --config configs/ciclop-sim.toml -o out/demo
+	$(VENV)/bin/lasersurf scan --simulate --config configs/ciclop-sim.toml -o out/demo --overwrite
 	@echo "outputs in out/demo: session/ cloud.ply grid.npz surface.json surface.obj mesh.ply preview.png report.json"
 
 test: $(STAMP)

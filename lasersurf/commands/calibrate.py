@@ -8,7 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrate
+from lasersurf.commands.options import add_output_options
 from lasersurf.config import ConfigError, load_config
+from lasersurf.output_folder import claim_output_folder
 
 EPILOG = """examples:
   lasersurf calibrate all --simulate -o out/calib                        # simulated Ciclop, true rig in ground_truth/
@@ -36,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("what", choices=KINDS, help="intrinsics, lasers, platform, or all of them")
-    parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path, help="output folder")
+    add_output_options(parser)
     parser.add_argument("--config", type=Path, metavar="FILE", help="configuration TOML (see configs/)")
     parser.add_argument("--simulate", action="store_true", help="use the simulated rig (mock board, ray-cast camera)")
     parser.add_argument("--port", metavar="URL", help="board serial port or pyserial URL (real rig)")
@@ -70,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
         camera_calibration=args.camera_calibration, origin_height=args.origin_height, frames=args.frames,
         views=args.views, replay=args.replay, progress=None if not args.quiet else False,
     )
+    frames = Path(args.frames).parent if args.frames is not None else None
+    claim_output_folder(args.output, overwrite=args.overwrite, session=args.replay,
+                        inputs=[args.config, args.camera_calibration, args.replay, frames])
     report = calibrate(config, args.output, options)
     print(summary(report, args.output), file=sys.stderr)
     return 0

@@ -6,8 +6,10 @@ import argparse
 import logging
 from pathlib import Path
 
+from lasersurf.commands.options import add_output_options
 from lasersurf.fitting import FitOptions
 from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
+from lasersurf.output_folder import claim_output_folder
 
 EPILOG = """examples:
   lasersurf fit builtin:sphere -o out/sphere --threshold 0.05
@@ -44,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("input", metavar="INPUT", help=f"grid .npz or range-grid .ply, or one of: {input_names()}")
-    parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path, help="output folder")
+    add_output_options(parser)
     d = FitOptions()
     parser.add_argument("--threshold", metavar="EPS", required=True, type=float, help="acceptance distance, grid units")
     parser.add_argument("--initial", type=_initial, default=d.initial, metavar="NUxNV",
@@ -71,6 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    claim_output_folder(args.output, overwrite=args.overwrite, inputs=[args.input])
     args.output.mkdir(parents=True, exist_ok=True)  # an unusable output folder fails before any work
     grid = load_input(args.input)
     logging.getLogger("lasersurf").info(

@@ -12,8 +12,16 @@ from lasersurf.config import ConfigError, ScannerConfig, load_config
 from lasersurf.triangulation.rig import RigModel
 
 
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """``-o OUTDIR`` and ``--overwrite`` (see :mod:`lasersurf.output_folder`)."""
+    parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path,
+                        help="output folder (new or empty, or give --overwrite)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the outputs of a previous run in OUTDIR (its inputs there are kept)")
+
+
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path, help="output folder")
+    add_output_options(parser)
     parser.add_argument("--config", type=Path, metavar="FILE", help="configuration TOML (see configs/)")
     parser.add_argument("--steps", type=int, metavar="N", help="steps per revolution (overrides [plan])")
     parser.add_argument("--threshold", type=float, metavar="EPS", help="fit threshold, mm (overrides [fit])")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from lasersurf.commands.options import Overrides, add_config_options, log_summary, rig_from
 from lasersurf.config import load_config
+from lasersurf.output_folder import claim_output_folder
 from lasersurf.scanning import replay_into
 
 EPILOG = """examples:
@@ -31,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config) if args.config is not None else None
-    report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args),
-                         rig=rig_from(args.calibration, required=False))
+    rig = rig_from(args.calibration, required=False)
+    claim_output_folder(args.output, overwrite=args.overwrite, session=args.session,
+                        inputs=[args.session, args.config, args.calibration])
+    report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args), rig=rig)
     log_summary(report, args.output)
     return 0

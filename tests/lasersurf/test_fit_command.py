@@ -120,7 +120,7 @@ def test_output_folder_that_is_a_file_is_a_one_line_error(tmp_path: Path, capsys
     blocker.write_text("not a folder")
     assert main(["fit", "builtin:sphere", "-o", str(blocker), "--threshold", "0.1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"lasersurf fit: error: File exists: {blocker}"]  # checked before any fitting
+    assert err == [f"lasersurf fit: error: -o {blocker}: expected a folder, got a file; choose another -o"]  # before any fitting
 
 
 def test_samples_over_the_threshold_are_said_last_and_in_the_report(tmp_path: Path, capsys) -> None:
