@@ -55,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_config_options(simulate)
     simulate.add_argument("--objects", required=True, type=name_list, metavar="A,B,...",
-                          help="sphere, cylinder, torus, vase, box, or mesh files open3d reads, comma-separated")
+                          help="sphere, cylinder, torus, vase, box, animal, or mesh files open3d reads, comma-separated")
     simulate.add_argument("--seeds", type=seed_list, metavar="LIST",
                           help="noise seeds: 1-8, 1,3,5 or 1-4,9 (default: the configuration's seed)")
     simulate.add_argument("--noise", type=noise_list, metavar="default,none",

@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="when resuming after the board lost its position: the table was put back at the scan's start by hand",
     )
     sim = parser.add_argument_group("simulation (with --simulate)")
-    sim.add_argument("--object", help="sphere, cylinder, torus, vase, box, or a mesh file open3d reads")
+    sim.add_argument("--object", help="sphere, cylinder, torus, vase, box, animal, or a mesh file open3d reads")
     sim.add_argument("--object-size", type=float, metavar="MM", help="object size in mm")
     sim.add_argument("--noise", choices=("default", "none"), help="sensor noise of the simulated camera")
     sim.add_argument("--seed", type=int, help="seed of the simulated sensor noise")
