@@ -174,16 +174,21 @@ def otsu_threshold(diff: np.ndarray, *, zeros: int = 0) -> float:
     return float(np.argmax(sigma)) if sigma.max() > 0 else 0.0
 
 
-def _running_median(values: np.ndarray, half: int) -> np.ndarray:
-    """Median of the finite values within +-half positions (NaN where there are none), (N,)."""
-    n = len(values)
+def _running_median(values: np.ndarray, half: int, at: np.ndarray | None = None) -> np.ndarray:
+    """Median of the finite values within +-half positions (NaN where there are none).
+
+    ``at``: only at these positions (default all), ``(len(at),)``; the same values as at those
+    positions of the whole.
+    """
     pad = np.concatenate([np.full(half, np.nan), values, np.full(half, np.nan)])
     win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+    if at is not None:
+        win = win[at]
     srt = np.sort(win, axis=1)  # NaN last
     count = np.isfinite(srt).sum(axis=1)
     lo = np.clip((count - 1) // 2, 0, None)
     hi = np.clip(count // 2, 0, None)
-    idx = np.arange(n)
+    idx = np.arange(len(srt))
     med = 0.5 * (srt[idx, lo] + srt[idx, hi])
     return np.where(count > 0, med, np.nan)
 
@@ -338,31 +343,39 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     if not keep.any():
         return empty
     sr, sc, ec, width = rr[keep], sc[keep], ec[keep], width[keep]
-    span = np.arange(config.max_width)
+    # each run's pixels (int16, -1 past its end), its summed intensity and its brightest pixel
+    span = np.arange(int(width.max()))
     cols = sc[:, None] + span[None, :]
     inseg = cols < ec[:, None]
-    vals = np.where(inseg, diff[sr[:, None], np.minimum(cols, cw - 1)].astype(np.float64), -1.0)
-    strength = np.where(inseg, vals, 0.0).sum(axis=1)
-    peak = sc + np.argmax(vals, axis=1)
-    peak_val = vals.max(axis=1)
+    vals = np.where(inseg, np.take(diff, (sr * cw)[:, None] + np.minimum(cols, cw - 1)), np.int16(-1))
+    strength = np.where(inseg, vals, 0).sum(axis=1)
+    arg = np.argmax(vals, axis=1)
+    peak = sc + arg
+    peak_val = vals[np.arange(len(arg)), arg].astype(np.float64)
     hh = diff.shape[0]
-    # strongest segment per row
-    order = np.lexsort((-strength, sr))
-    firsts = np.ones(len(order), bool)
-    firsts[1:] = sr[order][1:] != sr[order][:-1]
-    best = order[firsts]
+    # the strongest run of each row (the first of equals); runs come by row, then column
+    starts = np.flatnonzero(np.r_[True, sr[1:] != sr[:-1]])
+    count = np.diff(np.r_[starts, len(sr)])
+    if len(starts) == len(sr):  # one run per row
+        best = starts
+    else:
+        top = np.maximum.reduceat(strength, starts)
+        index = np.arange(len(sr))
+        best = np.minimum.reduceat(np.where(strength == np.repeat(top, count), index, len(sr)), starts)
     row_best = np.full(hh, -1, np.int64)
     row_best[sr[best]] = best
     chosen = row_best.copy()
-    multi = np.bincount(sr, minlength=hh) > 1
-    if multi.any() and config.continuity_rows > 0:
+    if len(starts) < len(sr) and config.continuity_rows > 0:
+        multi = np.zeros(hh, bool)
+        multi[sr[starts[count > 1]]] = True
         best_col = np.full(hh, np.nan)
         best_col[sr[best]] = peak[best]
-        guide = _running_median(np.where(multi, np.nan, best_col), config.continuity_rows)
-        rivals = (strength >= config.ratio * strength[row_best[sr]]) & multi[sr] & np.isfinite(guide[sr])
+        many = np.flatnonzero(multi[sr])
+        guide = _running_median(np.where(multi, np.nan, best_col), config.continuity_rows, sr[many])
+        rivals = (strength[many] >= config.ratio * strength[row_best[sr[many]]]) & np.isfinite(guide)
         if rivals.any():
-            cand = np.flatnonzero(rivals)
-            dist = np.abs(peak[cand] - guide[sr[cand]])
+            cand = many[rivals]
+            dist = np.abs(peak[cand] - guide[rivals])
             o = np.lexsort((dist, sr[cand]))
             firstc = np.ones(len(o), bool)
             firstc[1:] = sr[cand][o][1:] != sr[cand][o][:-1]
