@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from lasersurf.config import ScannerConfig
 from lasersurf.fitting import fit
@@ -77,6 +78,24 @@ def bunny() -> None:
     )
 
 
+def _merge_on_common_support(scene: o3d.t.geometry.RaycastingScene, centre: np.ndarray,
+                             samples: dict[str, np.ndarray], radius: float = 0.5) -> None:
+    """The merged grid against each laser where both lasers saw the object.
+
+    The merged grid also holds what only one laser sees (grazing, noisier), so its RMS over all
+    samples compares different supports; here only the samples (merged, and each laser's) that
+    have a sample of both lasers within ``radius`` mm.
+    """
+    trees = {k: cKDTree(samples[k]) for k in ("grid_laser1", "grid_laser2")}
+    line = []
+    for name, pts in samples.items():
+        others = [t for k, t in trees.items() if k != name]
+        common = np.logical_and.reduce([t.query(pts)[0] < radius for t in others])
+        d = _distance(scene, pts[common], centre)
+        line.append(f"{name} RMS {np.sqrt(np.mean(d**2)):.4f} mm, p99 {np.percentile(d, 99):.3f} mm ({common.sum()})")
+    print(f"animal, where both lasers have a sample within {radius} mm: " + "; ".join(line))
+
+
 def animal(steps: int = 200) -> None:
     config = ScannerConfig()
     config = config.override("simulation", object="animal").override("plan", steps_per_revolution=steps)
@@ -94,6 +113,7 @@ def animal(steps: int = 200) -> None:
             d = _distance(scene, grid.points[grid.valid], centre)
             print(f"animal {name}: {grid.valid_count} samples, RMS {np.sqrt(np.mean(d**2)):.4f} mm, p99 "
                   f"{np.percentile(d, 99):.3f} mm to the true object")
+        _merge_on_common_support(scene, centre, {k: g.points[g.valid] for k, g in grids.items()})
         mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
         mv, mt = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
         cloud = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
