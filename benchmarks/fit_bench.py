@@ -1,18 +1,31 @@
-"""Fitting benchmark: wall time and peak memory of ``fitting.fit``, and geomdl for comparison.
+"""Fitting benchmark: wall time and peak memory of ``fitting.fit``, against the fit before issue 10
+and against geomdl.
 
 Run: ``.venv/bin/python -m benchmarks fit_bench`` (geomdl comparison when geomdl is installed;
 ``make bench`` installs it).
+
+- The 69 x 120 and 400 x 512 vases at 0.05: today's fit against the package before issue 10's
+  exact distance (:mod:`benchmarks.baseline`, from git), alternating runs in this process; the
+  ratio is of the best times (issue 10: not slower than before).
+- The 1000 x 1000 vase at 0.05 in a fresh process: wall time and peak RSS of the whole process
+  (issue 14: <= 3 s and <= 1 GB on 2 cores).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
+from benchmarks import baseline
 from lasersurf.fitting import Grid, fit
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.synthetic import vase
@@ -88,11 +101,67 @@ def compare_with_geomdl(grid: Grid, threshold: float) -> None:
     print("geomdl did not reach our max error on this ladder")
 
 
+def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *, repeat: int = 3) -> None:
+    """Best and worst of ``repeat`` alternating fits of today's package and the baseline's."""
+    grid = vase(rows=rows, cols=cols)
+    old_grid = base.synthetic.vase(rows=rows, cols=cols)
+    fit(grid, threshold=threshold)  # first calls pay for lazy imports
+    base.fit(old_grid, threshold=threshold)
+    new, old = [], []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        base.fit(old_grid, threshold=threshold)
+        old.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        result = fit(grid, threshold=threshold)
+        new.append(time.perf_counter() - start)
+    final = result.report()["final"]
+    print(
+        f"{rows} x {cols} vase at {threshold}: today {min(new):.3f}-{max(new):.3f} s, before issue 10 "
+        f"{min(old):.3f}-{max(old):.3f} s, ratio of the best {min(new) / min(old):.2f} "
+        f"(load {os.getloadavg()[0]:.1f}; today {final['patches']} patches, exact max {final['max_error']:.4g})"
+    )
+
+
+_ONE_FIT = """
+import resource, sys, time
+from lasersurf.fitting import fit
+from lasersurf.fitting.synthetic import vase
+grid = vase(rows={rows}, cols={cols})
+start = time.perf_counter()
+result = fit(grid, threshold={threshold})
+seconds = time.perf_counter() - start
+final = result.report()["final"]
+print(seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, final["patches"], final["max_error"],
+      final["not_converged"], final["unaccepted"])
+"""
+
+
+def fresh_process(rows: int, cols: int, threshold: float) -> None:
+    """One fit in a new interpreter: its wall time and the process's peak RSS (imports included)."""
+    out = subprocess.run(
+        [sys.executable, "-c", _ONE_FIT.format(rows=rows, cols=cols, threshold=threshold)],
+        capture_output=True, text=True, check=True,
+    ).stdout.split()
+    seconds, rss_kb, patches, max_error, not_converged, unaccepted = out
+    print(
+        f"{rows} x {cols} vase at {threshold}, fresh process: fit {float(seconds):.2f} s wall, peak RSS "
+        f"{int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; {patches} patches, exact max "
+        f"{float(max_error):.4g}, {not_converged} not converged, {unaccepted} unaccepted)"
+    )
+
+
 def main() -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        base = baseline.load(Path(folder))
+        if base is not None:
+            for rows, cols in ((69, 120), (400, 512)):
+                against_baseline(rows, cols, 0.05, base)
+    for _ in range(2):
+        fresh_process(1000, 1000, 0.05)
     cases = [
         ("69 x 120 vase (paper's Victor Hugo size)", vase(rows=69, cols=120), 0.05),
         ("400 x 512 vase", vase(rows=400, cols=512), 0.05),
-        ("1000 x 1000 vase", vase(rows=1000, cols=1000), 0.05),
     ]
     if BUNNY.exists():
         cases.insert(1, ("400 x 512 Stanford bunny (m)", read_grid(BUNNY), 0.0005))

@@ -36,12 +36,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter
 
-from lasersurf.fitting.closest import WINDOW, Closest, surface_distance
+from lasersurf.fitting.closest import WINDOW, Closest, parametric_distance, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
 from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
 from lasersurf.fitting.errors import FitParameterError, GridError
 from lasersurf.fitting.grid import MIN_SAMPLES, Grid
-from lasersurf.fitting.least_squares import hermite_weights, solve, vertex_map
+from lasersurf.fitting.least_squares import normal_equations, solve, vertex_map
 from lasersurf.fitting.options import FitOptions
 from lasersurf.fitting.stencil import assemble_nets, collapsed_rows, fill_holes, vertex_data
 from lasersurf.fitting.surface import BezierSurface, evaluate_nets
@@ -60,8 +60,11 @@ class LevelStats:
     In :attr:`FitResult.levels` a row is a subdivision depth (0 is the initialisation); in
     :attr:`FitResult.passes` a row is one pass of the algorithm (every rejected square split
     once), ``depth`` being the deepest square after it. They differ only where a pass splits
-    no square deeper (a coarse neighbour pinning a T-junction, see :func:`fit`). Errors are the
-    exact distances of the fitted samples to the untrimmed surfaces of that level.
+    no square deeper (a coarse neighbour pinning a T-junction, see :func:`fit`). Errors are
+    those of the fitted samples to the untrimmed surfaces of that level: ``max_error`` is the
+    exact maximum; ``rms_bound`` is an upper bound of the exact RMS, from the exact distance where
+    acceptance needed it and the distance at the sample's own grid parameter elsewhere (the
+    final RMS of :meth:`FitResult.report` is exact).
     """
 
     level: int
@@ -71,7 +74,7 @@ class LevelStats:
     squares: int
     accepted: int
     max_error: float
-    rms_error: float
+    rms_bound: float
     seconds: float
 
 
@@ -306,7 +309,8 @@ class _Region:
         self.data = {name: np.empty((0, 3)) for name in ("position", "normal", "tu", "tv", "twist")}
         self.derived = np.empty(0, dtype=bool)
         self.container = np.empty(0, dtype=np.int64)
-        self.errors = np.full((self.rows, self.cols), np.nan)
+        self.errors = np.full((self.rows, self.cols), np.nan)  # exact, or an upper bound
+        self.exact = np.zeros((self.rows, self.cols), dtype=bool)
         self.sample_rows, self.sample_cols = np.nonzero(self.valid)
 
     # -- vertices -----------------------------------------------------------------------------
@@ -441,17 +445,7 @@ class _Region:
         m, c = vertex_map(free, data, self.container, self.cu, self.cv, corners, hu, hv, levels)
         if m.shape[1] == 0:
             return
-        rr, cc = self.sample_rows, self.sample_cols
-        leaf = owner[np.minimum(rr, self.rows - 2), np.mod(cc, self.ncells) if self.periodic else np.minimum(cc, self.ncells - 1)]
-        r0, _, c0, _ = cells[leaf].T
-        u = (rr - r0) / hu[leaf]
-        v = (np.mod(cc - c0, self.cols) if self.periodic else cc - c0) / hv[leaf]
-        w = hermite_weights(u, v, hu[leaf], hv[leaf])  # (N, 4 corners, 4 kinds)
-        n = len(rr)
-        col = (corners[leaf][:, :, None] * 4 + np.arange(4)[None, None, :]).reshape(n, 16)
-        full = sp.csr_matrix((w.reshape(n, 16).ravel(), col.ravel(), np.arange(0, 16 * n + 1, 16)), shape=(n, 4 * count))
-        design = (full @ m).tocsr()
-        fixed = full @ c
+        gram, moment = normal_equations(self.points, self.valid, cells, corners, count, periodic=self.periodic)
         # how far a unit of each unknown moves the surface: 1 for positions, the vertex's smallest
         # neighbouring square for derivatives (its T_u moves the surface by h_u / 3 per unit)
         size_u = np.full(count, np.inf)
@@ -461,7 +455,7 @@ class _Region:
             np.minimum.at(size_v, corners[:, k], hv)
         scale = np.stack([np.ones(count), size_u, size_v, size_u * size_v], axis=1)
         unknown = np.flatnonzero((free & ~self.derived[:, None]).ravel())
-        f = solve(design, self.points[rr, cc], fixed, prior.reshape(-1, 3)[unknown], scale.ravel()[unknown])
+        f = solve(m, c, gram, moment, prior.reshape(-1, 3)[unknown], scale.ravel()[unknown])
         new = (m @ f + c).reshape(count, 4, 3)
         for k, name in enumerate(names):
             self.data[name] = new[:, k].copy()
@@ -471,14 +465,15 @@ class _Region:
 
     # -- errors --------------------------------------------------------------------------------
 
-    def measure(
-        self, surface: BezierSurface, dirty: np.ndarray | None, pool: ThreadPoolExecutor | None, workers: int
-    ) -> None:
-        """Exact distances of the samples whose candidate patches include a changed leaf.
+    def measure(self, surface: BezierSurface, dirty: np.ndarray | None) -> None:
+        """Upper bounds of the distances of the samples whose candidate patches include a changed leaf.
 
         ``dirty`` holds the changed leaves (None: all samples). A sample's distance depends on the
         patches within :data:`~lasersurf.fitting.closest.WINDOW` cells of it, so those around a
-        changed leaf are measured again too.
+        changed leaf are measured again too. The bound is the distance to the sample's own patch
+        at its own grid parameter (:func:`~lasersurf.fitting.closest.parametric_distance`);
+        :meth:`leaf_statistic` and :meth:`exact_max` replace it by the exact distance where
+        it decides something.
         """
         rr, cc = self.sample_rows, self.sample_cols
         if dirty is not None:
@@ -497,36 +492,97 @@ class _Region:
             rr, cc = rr[hit], cc[hit]
         if len(rr) == 0:
             return
+        self.errors[rr, cc] = parametric_distance(surface, self.points[rr, cc], rr, cc)
+        self.exact[rr, cc] = False
+
+    def project(self, surface: BezierSurface, take: np.ndarray, pool: ThreadPoolExecutor | None, workers: int) -> None:
+        """Exact distances of the samples ``take`` (indices into ``sample_rows``)."""
+        rr, cc = self.sample_rows[take], self.sample_cols[take]
         closest = measure_distances(surface, self.points[rr, cc], rr, cc, scale=self.scale, pool=pool, workers=workers)
         self.errors[rr, cc] = closest.distance
+        self.exact[rr, cc] = True
 
-    def leaf_statistic(self, surface: BezierSurface, quantile: float) -> np.ndarray:
+    def sample_leaves(self, surface: BezierSurface) -> np.ndarray:
+        """The leaf of each sample: the one owning its half-open cell (the grid's last row and
+        column close the cells next to them)."""
+        r = np.minimum(self.sample_rows, self.rows - 2)
+        c = np.mod(self.sample_cols, self.ncells) if self.periodic else np.minimum(self.sample_cols, self.ncells - 1)
+        return surface.owner[r, c]
+
+    def leaf_statistic(
+        self, surface: BezierSurface, threshold: float, quantile: float, pool: ThreadPoolExecutor | None, workers: int
+    ) -> np.ndarray:
         """Per leaf: the maximum (or the quantile statistic) of its samples' errors; NaN when none.
 
-        A sample belongs to the leaf owning its half-open cell (the grid's last row and column
-        close the cells next to them).
+        Errors start as upper bounds (:meth:`measure`): a leaf whose statistic of bounds is within
+        ``threshold`` is within it exactly. Elsewhere the samples over the threshold are projected
+        exactly, the largest bounds first (for the maximum, one exact sample over the threshold
+        rejects the leaf), until every leaf's answer is the one the exact distances give: the
+        returned statistic is then over the threshold exactly where the exact one is.
         """
+        leaf = self.sample_leaves(surface)
         rr, cc = self.sample_rows, self.sample_cols
-        r = np.minimum(rr, self.rows - 2)
-        c = np.mod(cc, self.ncells) if self.periodic else np.minimum(cc, self.ncells - 1)
-        leaf = surface.owner[r, c]
-        err = self.errors[rr, cc]
-        stat = np.full(surface.patch_count, np.nan)
-        if len(leaf) == 0:
-            return stat
-        if quantile >= 1.0:
-            stat[np.unique(leaf)] = -np.inf
-            np.maximum.at(stat, leaf, err)
-            return stat
-        order = np.lexsort((err, leaf))  # by leaf, then by error
-        leaf_s, err_s = leaf[order], err[order]
-        starts = np.flatnonzero(np.r_[True, leaf_s[1:] != leaf_s[:-1]])
-        counts = np.diff(np.r_[starts, len(leaf_s)])
-        # the order statistic that leaves floor((1 - q) n) samples above it: a square of n
-        # samples may have that many outliers (none while n < 1 / (1 - q))
-        pick = starts + counts - 1 - np.floor((1.0 - quantile) * counts + 1e-9).astype(np.int64)
-        stat[leaf_s[starts]] = err_s[pick]
+        per_leaf = 1
+        while True:
+            err = self.errors[rr, cc]
+            exact = self.exact[rr, cc]
+            stat = _leaf_statistic(leaf, err, surface.patch_count, quantile)
+            over = stat > threshold
+            bounded = ~exact & (err > threshold)
+            if quantile >= 1.0:
+                settled = np.zeros(surface.patch_count, dtype=bool)
+                settled[leaf[exact & (err > threshold)]] = True
+                over &= ~settled
+            cand = np.flatnonzero(bounded & over[leaf])
+            if len(cand) == 0:
+                return stat
+            if quantile >= 1.0:
+                # the largest bounds of each undecided leaf first: one exact sample over decides it
+                order = np.lexsort((-err[cand], leaf[cand]))
+                cand = cand[order]
+                lc = leaf[cand]
+                first = np.flatnonzero(np.r_[True, lc[1:] != lc[:-1]])
+                rank = np.arange(len(cand)) - np.repeat(first, np.diff(np.r_[first, len(cand)]))
+                cand = cand[rank < per_leaf]
+                per_leaf *= 4
+            self.project(surface, cand, pool, workers)
+
+    def exact_max(self, surface: BezierSurface, pool: ThreadPoolExecutor | None, workers: int) -> float:
+        """The exact maximum distance of the samples: projected in decreasing order of their
+        bounds until no bound exceeds the largest exact distance found."""
+        rr, cc = self.sample_rows, self.sample_cols
+        batch = 256
+        while True:
+            err = self.errors[rr, cc]
+            exact = self.exact[rr, cc]
+            found = float(err[exact].max()) if exact.any() else -np.inf
+            cand = np.flatnonzero(~exact & (err > found))
+            if len(cand) == 0:
+                return float(err.max())
+            if len(cand) > batch:
+                cand = cand[np.argpartition(-err[cand], batch)[:batch]]
+            self.project(surface, cand, pool, workers)
+            batch *= 4
+
+
+def _leaf_statistic(leaf: np.ndarray, err: np.ndarray, count: int, quantile: float) -> np.ndarray:
+    """Per leaf of ``count``: the maximum, or the quantile statistic, of ``err``; NaN when none."""
+    stat = np.full(count, np.nan)
+    if len(leaf) == 0:
         return stat
+    if quantile >= 1.0:
+        stat[np.unique(leaf)] = -np.inf
+        np.maximum.at(stat, leaf, err)
+        return stat
+    order = np.lexsort((err, leaf))  # by leaf, then by error
+    leaf_s, err_s = leaf[order], err[order]
+    starts = np.flatnonzero(np.r_[True, leaf_s[1:] != leaf_s[:-1]])
+    counts = np.diff(np.r_[starts, len(leaf_s)])
+    # the order statistic that leaves floor((1 - q) n) samples above it: a square of n
+    # samples may have that many outliers (none while n < 1 / (1 - q))
+    pick = starts + counts - 1 - np.floor((1.0 - quantile) * counts + 1e-9).astype(np.int64)
+    stat[leaf_s[starts]] = err_s[pick]
+    return stat
 
 
 @dataclass
@@ -573,17 +629,18 @@ def _fit_region(
         nets = assemble_nets(corners, d["position"], d["tu"], d["tv"], d["twist"], hu, hv)
         surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
         dirty = None if first else np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
-        state.measure(surface, dirty, pool, workers)
+        state.measure(surface, dirty)
         first = False
-        stat = state.leaf_statistic(surface, options.quantile)
+        stat = state.leaf_statistic(surface, options.threshold, options.quantile, pool, workers)
         ok = np.isnan(stat) | (stat <= options.threshold)
         stuck = (hu < 2) | (hv < 2) | (levels >= options.max_depth)
         status = np.where(ok, ACCEPTED, np.where(stuck, FLAGGED, PENDING))
         tested = nets
+        max_error = state.exact_max(surface, pool, workers)
         err = state.errors[state.valid]
         passes.append({
             "depth": int(levels.max()), "new_points": new_points, "accumulated_points": len(state.vkey),
-            "squares": len(cells), "accepted": int((status == ACCEPTED).sum()), "max_error": float(err.max()),
+            "squares": len(cells), "accepted": int((status == ACCEPTED).sum()), "max_error": max_error,
             "sumsq": float(np.sum(err**2)), "count": valid_count, "seconds": time.perf_counter() - t0,
         })  # fmt: skip
         # A failing square cannot improve along an edge pinned to a coarser neighbour's patch
@@ -888,7 +945,7 @@ def _combine_passes(fits: list[tuple[int, _RegionFit, tuple[int, int]]]) -> list
             level=p, depth=max(r["depth"] for r in rows), new_points=sum(r["new_points"] for r in fresh),
             accumulated_points=sum(r["accumulated_points"] for r in rows), squares=sum(r["squares"] for r in rows),
             accepted=sum(r["accepted"] for r in rows), max_error=max(r["max_error"] for r in rows),
-            rms_error=float(np.sqrt(sumsq / max(n, 1))), seconds=sum(r["seconds"] for r in fresh),
+            rms_bound=float(np.sqrt(sumsq / max(n, 1))), seconds=sum(r["seconds"] for r in fresh),
         ))  # fmt: skip
     return out
 

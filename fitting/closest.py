@@ -271,7 +271,9 @@ def _near_border(surface: BezierSurface, own: np.ndarray, rows: np.ndarray, cols
     return np.flatnonzero((own < 0) | ~inner)
 
 
-def tensor_seeds(surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> list[np.ndarray]:
+def tensor_seeds(
+    surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, order: int = 2
+) -> list[np.ndarray]:
     """``Q, Q_u, Q_v, Q_uu, Q_uv, Q_vv`` of each sample's patch at its own grid parameter.
 
     Samples sit on their patch's lattice of grid indices, so the patches of one shape are
@@ -284,6 +286,8 @@ def tensor_seeds(surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, co
         Each sample's own patch (>= 0).
     rows, cols : (N,) int
         Its grid index, inside that patch's cell.
+    order : int
+        0: ``Q`` only; 1: also ``Q_u, Q_v``; 2: all six.
 
     Returns
     -------
@@ -293,7 +297,8 @@ def tensor_seeds(surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, co
     r0, r1, c0, c1 = surface.cells[patch].T
     i = rows - r0
     j = np.mod(cols - c0, ncols) if surface.periodic else cols - c0
-    out = [np.empty((len(patch), 3)) for _ in range(6)]
+    pairs = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))[: (1, 3, 6)[order]]
+    out = [np.empty((len(patch), 3)) for _ in pairs]
     # group the patches (not the samples) by shape
     present = np.flatnonzero(np.bincount(patch, minlength=surface.patch_count))
     pr0, pr1, pc0, pc1 = surface.cells[present].T
@@ -303,20 +308,42 @@ def tensor_seeds(surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, co
     group_of[present] = patch_group
     slot = np.zeros(surface.patch_count, dtype=np.int64)
     group = group_of[patch]
-    pairs = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
     for g, (h_u, h_v) in enumerate(shapes):
         sel = np.flatnonzero(group == g)
         used = present[patch_group == g]
         slot[used] = np.arange(len(used))
         flat = (slot[patch[sel]] * (h_u + 1) + i[sel]) * (h_v + 1) + j[sel]
-        bu = bernstein(np.arange(h_u + 1) / h_u, 2)
-        bv = bernstein(np.arange(h_v + 1) / h_v, 2)
+        bu = bernstein(np.arange(h_u + 1) / h_u, order)
+        bv = bernstein(np.arange(h_v + 1) / h_v, order)
         nets = surface.control_nets[used]
         rows_u = [np.einsum("ia,pabk->pibk", b, nets, optimize=True) for b in bu]  # (p, I, 4, 3)
         for k, (du, dv) in enumerate(pairs):
             block = np.einsum("jb,pibk->pijk", bv[dv], rows_u[du], optimize=True).reshape(-1, 3)
             out[k][sel] = block[flat]
     return out
+
+
+def parametric_distance(surface: BezierSurface, targets: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``|Q(u_i, v_i) - x_i|`` on each sample's own patch at its own grid parameter.
+
+    Any point of the surface is at least as far from a sample as its closest point, so this is
+    an upper bound of the exact distance (:func:`surface_distance`), and its ``parametric``
+    value. Every sample's cell must have a patch.
+
+    Parameters
+    ----------
+    targets : (N, 3) float
+    rows, cols : (N,) int
+        Grid index of each sample.
+
+    Returns
+    -------
+    (N,) float
+    """
+    r, c = own_cells(surface, rows, cols)
+    (q,) = tensor_seeds(surface, surface.owner[r, c], rows, cols, order=0)
+    d = q - targets
+    return np.sqrt(np.einsum("nk,nk->n", d, d))  # as the projection's own start: bit for bit
 
 
 def own_cells(surface: BezierSurface, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

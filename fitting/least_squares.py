@@ -118,23 +118,109 @@ def vertex_map(
     return m, c
 
 
-def solve(
-    design: sp.csr_matrix, targets: np.ndarray, fixed: np.ndarray, prior: np.ndarray, scale: np.ndarray
-) -> np.ndarray:
-    """``argmin |A f + fixed - x|^2 + lambda |W (f - prior)|^2`` for the three coordinates at once.
+def _leaf_basis(h: int, scale: float) -> np.ndarray:
+    """``(h + 1, 4)``: ``[H_0, H_1, h G_0, h G_1]`` at the ``h + 1`` samples ``i / h`` of a leaf side."""
+    value, slope = _hermite(np.arange(h + 1) / h, 0)
+    return np.concatenate([value, scale * slope], axis=1)
+
+
+#: Local index ``corner * 4 + kind`` of the products ``phi_alpha(u) psi_beta(v)``, where
+#: ``alpha = a + 2 k_u`` (``a`` the corner along u, ``k_u`` 1 for a slope) and likewise ``beta``:
+#: corner ``2 a + b``, kind ``k_u + 2 k_v`` (position, T_u, T_v, T_uv).
+_LOCAL = np.array([[(2 * (al % 2) + be % 2) * 4 + al // 2 + 2 * (be // 2) for be in range(4)] for al in range(4)])
+
+
+def normal_equations(
+    points: np.ndarray, valid: np.ndarray, cells: np.ndarray, corners: np.ndarray, vertex_count: int, *, periodic: bool
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``K = W^T W`` and ``b = W^T x`` of the samples' Hermite weights ``W`` (:func:`hermite_weights`).
+
+    ``W`` has a row per valid sample, at its own grid parameter on the leaf owning its half-open
+    cell (the grid's last row and column close the cells next to them), and a column per vertex
+    datum (``vertex * 4 + kind``). The weights are products of one Hermite function of ``u`` and
+    one of ``v``, so each leaf's ``16 x 16`` block of ``K`` is a sum over its lattice of samples
+    of tensor products; the leaves of one shape are summed together as small dense products, and
+    no ``N``-row matrix is formed.
 
     Parameters
     ----------
-    design : (N, 4F) sparse
-    targets : (N, 3) float
-    fixed : (N, 3) float
-        The surface's part that does not depend on the unknowns (fixed vertices).
-    prior : (4F, 3) float
-    scale : (4F,) float
+    points : (R, C, 3) float
+    valid : (R, C) bool
+    cells : (L, 4) int
+        Leaves ``r0, r1, c0, c1`` tiling the grid's cells.
+    corners : (L, 4) int
+        Vertex index of each leaf's corners ``(r0, c0), (r0, c1), (r1, c0), (r1, c1)``.
+    vertex_count : int
+    periodic : bool
+        Columns wrap.
+
+    Returns
+    -------
+    gram : (4 V, 4 V) sparse
+    moment : (4 V, 3) float
+    """
+    rows, cols = valid.shape
+    size = vertex_count * KINDS
+    hu_all = cells[:, 1] - cells[:, 0]
+    hv_all = cells[:, 3] - cells[:, 2]
+    shapes, group = np.unique(np.stack([hu_all, hv_all], axis=1), axis=0, return_inverse=True)
+    group = group.ravel()
+    g_rows, g_cols, g_vals = [], [], []
+    moment = np.zeros((size, 3))
+    data = np.where(valid[..., None], points, 0.0)
+    for g, (h_u, h_v) in enumerate(shapes):
+        leaves = np.flatnonzero(group == g)
+        r0, r1, c0, c1 = cells[leaves].T
+        i = np.arange(h_u + 1)
+        j = np.arange(h_v + 1)
+        ri = r0[:, None] + i[None, :]  # (p, I)
+        cj = c0[:, None] + j[None, :]  # (p, J)
+        # a sample on a shared side belongs to the leaf after it, except on the grid's last row/column
+        own_i = (i[None, :] < h_u) | (r1[:, None] == rows - 1)
+        own_j = (j[None, :] < h_v) | ((c1[:, None] == cols - 1) & (not periodic))
+        if periodic:
+            cj = np.mod(cj, cols)
+        mask = valid[ri[:, :, None], cj[:, None, :]] & own_i[:, :, None] & own_j[:, None, :]  # (p, I, J)
+        x = data[ri[:, :, None], cj[:, None, :]]  # (p, I, J, 3)
+        bu = _leaf_basis(int(h_u), float(h_u))  # (I, 4)
+        bv = _leaf_basis(int(h_v), float(h_v))  # (J, 4)
+        weight = mask.astype(np.float64)
+        t = np.einsum("pij,jb,jd->pibd", weight, bv, bv, optimize=True)
+        block = np.einsum("ia,ic,pibd->pabcd", bu, bu, t, optimize=True)  # (p, alpha, beta, alpha', beta')
+        mom = np.einsum("ia,jb,pijk->pabk", bu, bv, x * weight[..., None], optimize=True)  # (p, alpha, beta, 3)
+        # global datum index of each local product, per leaf
+        index = corners[leaves][:, _LOCAL // 4] * KINDS + _LOCAL % 4  # (p, 4, 4)
+        flat = index.reshape(len(leaves), 16)
+        g_rows.append(np.repeat(flat, 16, axis=1).ravel())
+        g_cols.append(np.tile(flat, (1, 16)).ravel())
+        g_vals.append(block.reshape(len(leaves), 256).ravel())
+        for k in range(3):
+            moment[:, k] += np.bincount(flat.ravel(), weights=mom[..., k].ravel(), minlength=size)
+    gram = sp.csr_matrix(
+        (np.concatenate(g_vals), (np.concatenate(g_rows), np.concatenate(g_cols))), shape=(size, size)
+    )
+    return gram, moment
+
+
+def solve(
+    m: sp.csr_matrix, c: np.ndarray, gram: sp.csr_matrix, moment: np.ndarray, prior: np.ndarray, scale: np.ndarray
+) -> np.ndarray:
+    """``argmin |W (M f + c) - x|^2 + lambda |S (f - prior)|^2`` for the three coordinates at once.
+
+    Parameters
+    ----------
+    m : (4 V, F) sparse
+    c : (4 V, 3) float
+        Every vertex datum as ``M f + c`` (:func:`vertex_map`).
+    gram, moment : (4 V, 4 V) sparse, (4 V, 3) float
+        ``W^T W`` and ``W^T x`` (:func:`normal_equations`).
+    prior : (F, 3) float
+    scale : (F,) float
         Per unknown, the length it moves the surface by per unit (so the pull is in lengths).
     """
     weight = REGULARISATION * scale**2
-    normal = (design.T @ design + sp.diags(weight)).tocsc()
-    rhs = design.T @ (targets - fixed) + weight[:, None] * prior
+    mt = m.T.tocsr()
+    normal = (mt @ gram @ m + sp.diags(weight)).tocsc()
+    rhs = mt @ (moment - gram @ c) + weight[:, None] * prior
     solver = spl.splu(normal)
     return solver.solve(rhs)

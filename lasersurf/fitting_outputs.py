@@ -44,9 +44,9 @@ def input_names() -> str:
 
 def log_level(stats: LevelStats) -> None:
     log.info(
-        "pass %d (depth %d): %d squares, %d accepted, %d new vertices (%d in all), max error %.4g, rms %.4g (%.2f s)",
+        "pass %d (depth %d): %d squares, %d accepted, %d new vertices (%d in all), max error %.4g, rms <= %.4g (%.2f s)",
         stats.level, stats.depth, stats.squares, stats.accepted, stats.new_points, stats.accumulated_points,
-        stats.max_error, stats.rms_error, stats.seconds,
+        stats.max_error, stats.rms_bound, stats.seconds,
     )
 
 

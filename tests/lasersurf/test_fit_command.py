@@ -30,7 +30,7 @@ def test_fit_writes_every_output(tmp_path: Path, capsys: pytest.CaptureFixture[s
     }
     assert report["params"]["initial"] == [3, 6] and report["params"]["plane"] == "tls"
     assert [lv["accumulated_points"] for lv in report["levels"][:2]] == [24, 84]
-    level_keys = {"level", "depth", "new_points", "accumulated_points", "squares", "accepted", "max_error", "rms_error",
+    level_keys = {"level", "depth", "new_points", "accumulated_points", "squares", "accepted", "max_error", "rms_bound",
                   "seconds"}
     assert all(level_keys <= set(lv) for lv in report["levels"])
     final = report["final"]
