@@ -10,7 +10,7 @@ A file may hold any of these tables (defaults apply to the rest)::
     [reconstruction]   heights, mask_to_crop
     [fit]              fitting.options.FitOptions
     [simulation]       preset, object, object_size_mm, noise, seed
-    [output]           close (a watertight mesh), step (surface.step)
+    [output]           close (a watertight mesh), step (surface.step), poisson (mesh_poisson.ply), poisson_depth
 
 An unknown table or key, a wrong type or a value out of range is a :class:`ConfigError` naming
 the file, the key and what is allowed.
@@ -64,10 +64,13 @@ class ReconstructionOptions:
 
 @dataclass(frozen=True)
 class OutputConfig:
-    """What a scan or replay writes beside the surface: a closed mesh, a STEP file."""
+    """What a scan or replay writes beside the surface: a closed mesh, a STEP file, a Poisson mesh of
+    the cloud (``mesh_poisson.ply``, octree depth ``poisson_depth``)."""
 
     close: bool = False
     step: bool = False
+    poisson: bool = False
+    poisson_depth: int = field(default=8, metadata=limits(5, 12))
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,11 @@ from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, Term
 from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
 from lasersurf.devices import open_rig
+from lasersurf.fitting.surface_io import write_mesh
 from lasersurf.fitting_outputs import fit_grid, write_report
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
+from lasersurf.triangulation.meshing import PoissonMesh, poisson_mesh
 from lasersurf.triangulation.rig import RigModel
 
 log = logging.getLogger("lasersurf")
@@ -115,25 +117,51 @@ def finish(
         close=config.output.close,
     )
     seconds["fit"] = time.perf_counter() - t1
-    scan["seconds"] = {**scan.get("seconds", {}), **seconds}
     report: dict[str, Any] = {"scan": scan, "fit": fit_report}
+    normals, from_neighbours = builder.normals()
+    scan["cloud"] = {"normals_from_neighbours": round(float(np.mean(from_neighbours)), 4),
+                     "colours": builder.colour_report()}
+    mesh = None
+    if config.output.poisson:
+        t2 = time.perf_counter()
+        mesh = write_poisson(outdir, cloud, normals, depth=config.output.poisson_depth)
+        report["poisson"] = {"file": POISSON_FILE, **mesh.report()}
+        seconds["poisson"] = time.perf_counter() - t2
+    scan["seconds"] = {**scan.get("seconds", {}), **seconds}
     if truth is not None:
-        report["accuracy"] = accuracy(truth, cloud, result.tessellate()[0])
+        report["accuracy"] = accuracy(truth, cloud, result.tessellate()[0],
+                                      poisson=mesh.vertices if mesh is not None else None)
     write_report(outdir, report)
     return report
 
 
-def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points: np.ndarray) -> dict[str, Any]:
-    """RMS and max distance of the cloud and of the surface (its mesh vertices) to the true object."""
+POISSON_FILE = "mesh_poisson.ply"
+
+
+def write_poisson(outdir: Path, points: np.ndarray, normals: np.ndarray, *, depth: int) -> PoissonMesh:
+    """``mesh_poisson.ply``: the Poisson mesh of the oriented cloud (written atomically)."""
+    mesh = poisson_mesh(points, normals, depth=depth)
+    write_mesh(mesh.vertices, mesh.triangles, outdir / POISSON_FILE)
+    return mesh
+
+
+def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points: np.ndarray, *,
+             poisson: np.ndarray | None = None) -> dict[str, Any]:
+    """RMS, 99th percentile and max distance of the cloud, of the surface (its mesh vertices) and
+    of the Poisson mesh's vertices to the true object (open3d ray casting)."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(truth))
 
     def stats(points: np.ndarray) -> dict[str, float]:
         query = o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
         d = scene.compute_distance(query).numpy().astype(np.float64)
-        return {"rms": float(np.sqrt(np.mean(d**2))), "max": float(d.max()), "points": int(len(d))}
+        return {"rms": float(np.sqrt(np.mean(d**2))), "p99": float(np.quantile(d, 0.99)), "max": float(d.max()),
+                "points": int(len(d))}
 
-    return {"units": "mm", "cloud": stats(cloud), "surface": stats(surface_points)}
+    out = {"units": "mm", "cloud": stats(cloud), "surface": stats(surface_points)}
+    if poisson is not None:
+        out["poisson"] = stats(poisson)
+    return out
 
 
 def scan_part(result: ScanResult, capture_seconds: float) -> dict[str, Any]:

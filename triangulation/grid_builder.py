@@ -4,7 +4,8 @@
 frame)``; laser 0 is the step's laser-off background), so the same code serves a live scan and a
 replayed session. Per laser it keeps, for every step, one triangulated object-frame point per image
 row (NaN where no line was found or the point fell outside the crop cylinder) and the point's
-colour from the background frame.
+colour from the background frame (white-balanced and exposed by that frame,
+:mod:`~lasersurf.triangulation.colours`).
 
 Grids (:class:`lasersurf.fitting.Grid`):
 
@@ -33,8 +34,10 @@ import numpy as np
 from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.fitting.grid import Grid
 from lasersurf.fitting.grid_io import write_grid
+from lasersurf.triangulation.colours import ColourBalance, balance_summary, frame_balance
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.laser_line import DetectionConfig, LineDetection, detect_line
+from lasersurf.triangulation.normals import grid_normals
 from lasersurf.triangulation.rig import RigModel
 from lasersurf.triangulation.triangulate import Cylinder, laser_mask, triangulate
 
@@ -79,19 +82,37 @@ class _Profile:
     colours: np.ndarray  # (H, 3) uint8 RGB
 
 
-def _write_ply(path: Path, points: np.ndarray, colours: np.ndarray) -> None:
+def _write_ply(path: Path, points: np.ndarray, colours: np.ndarray, normals: np.ndarray | None = None) -> None:
     n = len(points)
+    props = "property float x\nproperty float y\nproperty float z\n"
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if normals is not None:
+        props += "property float nx\nproperty float ny\nproperty float nz\n"
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment lasersurf point cloud, mm\n"
-        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element vertex {n}\n{props}"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
     )
-    body = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    body = np.zeros(n, dtype=fields + [("r", "u1"), ("g", "u1"), ("b", "u1")])
     body["x"], body["y"], body["z"] = points[:, 0], points[:, 1], points[:, 2]
+    if normals is not None:
+        body["nx"], body["ny"], body["nz"] = normals[:, 0], normals[:, 1], normals[:, 2]
     body["r"], body["g"], body["b"] = colours[:, 0], colours[:, 1], colours[:, 2]
     with atomic_write(path) as fh:
         fh.write(header.encode("ascii"))
         fh.write(body.tobytes())
+
+
+def _patch_mean(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, half: int = 1) -> np.ndarray:
+    """Mean of the ``(2 half + 1)^2`` pixels around each (row, column), borders replicated: a
+    point's colour with a ninth of the sensor noise's variance. (N, C) or (N,) float."""
+    h, w = image.shape[:2]
+    total = np.zeros((len(rows),) + image.shape[2:])
+    for dr in range(-half, half + 1):
+        for dc in range(-half, half + 1):
+            total += image[np.clip(rows + dr, 0, h - 1), np.clip(cols + dc, 0, w - 1)]
+    return total / (2 * half + 1) ** 2
 
 
 def is_full_turn(angles: np.ndarray, *, steps_per_rev: int | None = None) -> bool:
@@ -300,6 +321,7 @@ class GridBuilder:
         self._shape = (rig.camera.height, rig.camera.width)
         self._masks: dict[int, np.ndarray | None] = {}
         self._backgrounds: dict[int, np.ndarray] = {}
+        self._balances: dict[int, ColourBalance] = {}  # per step, from its background frame
         self._profiles: dict[int, dict[int, _Profile]] = {k: {} for k in rig.laser_indices}
 
     def _mask(self, laser: int) -> np.ndarray | None:
@@ -334,6 +356,7 @@ class GridBuilder:
             raise GridBuildError(f"frame: expected {self._shape[0]} x {self._shape[1]} pixels (the rig's camera), got {got}")
         if laser == 0:
             self._backgrounds[step] = frame
+            self._balances[int(step)] = frame_balance(frame[..., ::-1] if frame.ndim == 3 else frame)
             return None
         if laser not in self._profiles:
             raise GridBuildError(f"laser: expected 0 (background) or one of {list(self.rig.laser_indices)}, got {laser}")
@@ -348,9 +371,12 @@ class GridBuilder:
             rows = det.rows[inside]
             points[rows] = pts[inside]
             if bg is not None:
-                cols = np.clip(np.round(det.columns[inside]).astype(np.int64), 0, self._shape[1] - 1)
-                px = bg[rows, cols]
-                colours[rows] = px[:, ::-1] if px.ndim == 2 else np.repeat(px[:, None], 3, axis=1)
+                px = _patch_mean(bg, rows, np.round(det.columns[inside]).astype(np.int64))
+                raw = px[:, ::-1] if px.ndim == 2 else np.repeat(px[:, None], 3, axis=1)
+                balance = self._balances.get(int(step)) if background is None else None
+                if balance is None:
+                    balance = frame_balance(bg[..., ::-1] if bg.ndim == 3 else bg)
+                colours[rows] = balance.apply(raw)
         self._profiles[laser][int(step)] = _Profile(float(angle_deg), points, colours)
         return det
 
@@ -542,8 +568,36 @@ class GridBuilder:
             return np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int64)
         return np.concatenate(pts), np.concatenate(cols), np.concatenate(ids)
 
+    def normals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Normals of :meth:`cloud`'s points, from each laser's grid neighbourhood (its image rows
+        by its steps, :func:`~lasersurf.triangulation.normals.grid_normals`), facing the camera
+        that saw the point.
+
+        Returns
+        -------
+        normals : (N, 3) float
+            Unit vectors, in the order of :meth:`cloud`.
+        estimated : (N,) bool
+            False where a point had too few close neighbours: its normal is the direction to the camera.
+        """
+        out, est = [], []
+        for k in self.lasers:
+            angles, p, _ = self._stack(k)
+            n, e = grid_normals(p, self.viewpoints(angles), periodic=self._full(angles))
+            ok = np.isfinite(p[..., 2])
+            out.append(n[ok])
+            est.append(e[ok])
+        if not out:
+            return np.zeros((0, 3)), np.zeros(0, dtype=bool)
+        return np.concatenate(out), np.concatenate(est)
+
+    def colour_report(self) -> dict[str, object]:
+        """The colour corrections of the background frames (mean white balance, exposure range)."""
+        return balance_summary([self._balances[s] for s in sorted(self._balances)])
+
     def write(self, directory: str | Path, *, heights: int | np.ndarray | None = None) -> dict[str, Path]:
-        """Write ``grid.npz`` (merged), ``grid_laser<k>.npz`` per laser and ``cloud.ply``.
+        """Write ``grid.npz`` (merged), ``grid_laser<k>.npz`` per laser and ``cloud.ply`` (points,
+        :meth:`normals`, colours).
 
         Returns
         -------
@@ -558,23 +612,30 @@ class GridBuilder:
             out[f"grid_laser{k}"] = d / f"grid_laser{k}.npz"
             write_grid(self.laser_grid(k, heights=heights), out[f"grid_laser{k}"])
         pts, cols, _ = self.cloud()
-        _write_ply(out["cloud"], pts, cols)
+        normals, _ = self.normals()
+        _write_ply(out["cloud"], pts, cols, normals)
         return out
 
 
-def write_cloud_ply(path: str | Path, points: np.ndarray, colours: np.ndarray | None = None) -> Path:
-    """Write a binary little-endian PLY point cloud (x y z float, red green blue uchar).
+def write_cloud_ply(path: str | Path, points: np.ndarray, colours: np.ndarray | None = None,
+                    normals: np.ndarray | None = None) -> Path:
+    """Write a binary little-endian PLY point cloud (x y z float, optionally nx ny nz float, red
+    green blue uchar), atomically.
 
     Parameters
     ----------
     points : (N, 3) float
     colours : (N, 3) uint8 RGB, optional
         Grey 200 where not given.
+    normals : (N, 3) float, optional
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     c = np.full((len(p), 3), 200, np.uint8) if colours is None else np.asarray(colours, dtype=np.uint8).reshape(-1, 3)
     if len(c) != len(p):
         raise GridBuildError(f"colours: expected {len(p)} rows (one per point), got {len(c)}")
+    n = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if n is not None and len(n) != len(p):
+        raise GridBuildError(f"normals: expected {len(p)} rows (one per point), got {len(n)}")
     path = Path(path)
-    _write_ply(path, p, c)
+    _write_ply(path, p, c, n)
     return path

@@ -29,6 +29,8 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                         help="also cap the top and bottom: mesh.ply/.stl watertight (printable)")
     parser.add_argument("--step", dest="step_file", action="store_const", const=True, default=None,
                         help="also write surface.step for CAD (needs the optional extra 'cad')")
+    parser.add_argument("--poisson", action="store_const", const=True, default=None,
+                        help="also write mesh_poisson.ply: a Poisson mesh of the oriented cloud (any shape)")
 
 
 def config_from_args(args: argparse.Namespace) -> ScannerConfig:
@@ -47,14 +49,16 @@ class Overrides:
     threshold: float | None = None
     close: bool | None = None
     step: bool | None = None
+    poisson: bool | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Overrides:
-        return cls(steps=args.steps, threshold=args.threshold, close=args.close, step=args.step_file)
+        return cls(steps=args.steps, threshold=args.threshold, close=args.close, step=args.step_file,
+                   poisson=args.poisson)
 
     def __call__(self, config: ScannerConfig) -> ScannerConfig:
         config = config.override("plan", steps_per_revolution=self.steps)
-        config = config.override("output", close=self.close, step=self.step)
+        config = config.override("output", close=self.close, step=self.step, poisson=self.poisson)
         return config.override("fit", threshold=self.threshold)
 
 
@@ -85,6 +89,8 @@ def log_summary(report: dict[str, Any], outdir: Path) -> None:
     if "accuracy" in report:
         acc = report["accuracy"]
         line += f"; cloud RMS {acc['cloud']['rms']:.3g} mm and surface RMS {acc['surface']['rms']:.3g} mm to the true object"
+        if "poisson" in acc:
+            line += f" (Poisson mesh RMS {acc['poisson']['rms']:.3g} mm)"
     logging.getLogger("lasersurf").info("%s; outputs in %s", line, outdir)
     if "warning" in report["fit"]:
         logging.getLogger("lasersurf").warning("warning: %s", report["fit"]["warning"])

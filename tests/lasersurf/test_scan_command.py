@@ -29,7 +29,7 @@ THRESHOLD = 0.2
 def scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("scan")
     code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "32", "--threshold", str(THRESHOLD),
-                 "-o", str(out)])
+                 "--poisson", "-o", str(out)])
     assert code == 0
     return out
 
@@ -42,10 +42,10 @@ def distances(mesh: o3d.geometry.TriangleMesh, points: np.ndarray) -> np.ndarray
 
 def test_simulated_scan_writes_every_output(scan: Path) -> None:
     for name in ("cloud.ply", "grid.npz", "surface.json", "surface.obj", "mesh.ply", "preview.png", "report.json",
-                 "ground_truth/object.ply", "ground_truth/rig.toml", "session/session.jsonl"):
+                 "ground_truth/object.ply", "ground_truth/rig.toml", "session/session.jsonl", "mesh_poisson.ply"):
         assert (scan / name).is_file(), name
     report = json.loads((scan / "report.json").read_text())
-    assert set(report) == {"scan", "fit", "accuracy"}
+    assert set(report) == {"scan", "fit", "accuracy", "poisson"}
     assert report["scan"]["exit_status"] == "success" and report["scan"]["steps"] == 32
     assert report["scan"]["events"] == 32 * 3  # background + two lasers per step
     assert set(report["scan"]["points_per_laser"]) == {"1", "2"}
@@ -66,6 +66,28 @@ def test_cloud_and_surface_match_the_true_object(scan: Path) -> None:
     assert np.sqrt(np.mean(d**2)) <= 0.1  # the [Triangulation] bound with default noise
     assert report["accuracy"]["cloud"]["rms"] == pytest.approx(float(np.sqrt(np.mean(d**2))), rel=1e-3)
     assert report["accuracy"]["surface"]["rms"] <= 0.5
+
+
+def test_cloud_has_outward_normals_and_bright_colours(scan: Path) -> None:
+    truth = o3d.io.read_triangle_mesh(str(scan / "ground_truth" / "object.ply"))
+    cloud = o3d.io.read_point_cloud(str(scan / "cloud.ply"))
+    points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(truth))
+    true_n = scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))["primitive_normals"].numpy()
+    cos = np.einsum("ij,ij->i", normals, true_n / np.linalg.norm(true_n, axis=1, keepdims=True))
+    assert np.mean(cos > 0) > 0.999 and np.median(cos) > np.cos(np.radians(5.0))
+    assert np.asarray(cloud.colors).mean() > 0.5  # the raw background frames average 0.1
+
+
+def test_poisson_mesh_is_near_the_true_object(scan: Path) -> None:
+    report = json.loads((scan / "report.json").read_text())
+    truth = o3d.io.read_triangle_mesh(str(scan / "ground_truth" / "object.ply"))
+    mesh = o3d.io.read_triangle_mesh(str(scan / "mesh_poisson.ply"))
+    assert report["poisson"]["vertices"] == len(mesh.vertices) > 1000
+    d = distances(truth, np.asarray(mesh.vertices))
+    assert report["accuracy"]["poisson"]["rms"] == pytest.approx(float(np.sqrt(np.mean(d**2))), rel=1e-3)
+    assert np.sqrt(np.mean(d**2)) <= 0.1 and np.quantile(d, 0.99) <= 0.5
 
 
 def test_surface_is_within_the_threshold_of_the_grid(scan: Path) -> None:

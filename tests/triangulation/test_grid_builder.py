@@ -122,17 +122,18 @@ def test_full_turn_grid_is_periodic_feeds_fit_and_processing_is_deterministic(no
     for k in (1, 2):
         assert np.array_equal(live.laser_grid(k).points, replay.laser_grid(k).points, equal_nan=True)
     assert np.array_equal(merged.points, replay.merged_grid().points, equal_nan=True)
-    # files: npz through fitting.grid_io, binary PLY with colours
+    # files: npz through fitting.grid_io, binary PLY with normals and (balanced) colours
     out = live.write(tmp_path / "scan")
     back = read_grid(out["grid"])
     assert back.periodic and np.array_equal(back.points, merged.points, equal_nan=True)
     data = out["cloud"].read_bytes()
     head, body = data.split(b"end_header\n", 1)
     n = int(head.split(b"element vertex ")[1].split(b"\n")[0])
-    assert b"binary_little_endian" in head and len(body) == 15 * n
-    rec = np.frombuffer(body, dtype=[("p", "<f4", 3), ("c", "u1", 3)])
+    assert b"binary_little_endian" in head and len(body) == 27 * n
+    rec = np.frombuffer(body, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
     pts, cols, _ = live.cloud()
     np.testing.assert_allclose(rec["p"], pts, atol=1e-4)
+    np.testing.assert_allclose(rec["n"], live.normals()[0], atol=1e-6)
     assert np.array_equal(rec["c"], cols) and cols.mean() > 10  # coloured from the background frames
 
 

@@ -17,10 +17,11 @@ from lasersurf.web.service import LiveService
 
 
 def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
-    """cloud.ply as written by the grid builder: (points (N, 3) float32, colours (N, 3) uint8)."""
+    """cloud.ply as written by the grid builder: (points (N, 3) float32, colours (N, 3) uint8); its normals
+    are left out (the live view has none)."""
     data = path.read_bytes()
     head, body = data.split(b"end_header\n", 1)
-    rec = np.frombuffer(body, dtype=[("p", "<f4", 3), ("c", "u1", 3)])
+    rec = np.frombuffer(body, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
     return rec["p"], rec["c"]
 
 
