@@ -10,7 +10,8 @@ A file may hold any of these tables (defaults apply to the rest)::
     [reconstruction]   heights, mask_to_crop
     [fit]              fitting.options.FitOptions
     [simulation]       preset, object, object_size_mm, noise, seed
-    [output]           close (a watertight mesh), step (surface.step), poisson (mesh_poisson.ply), poisson_depth
+    [output]           close (a watertight mesh), step (surface.step), poisson (mesh_poisson.ply), poisson_depth,
+                       check (a known object's size and form: "sphere:25.4", "cylinder:30")
 
 An unknown table or key, a wrong type or a value out of range is a :class:`ConfigError` naming
 the file, the key and what is allowed.
@@ -26,6 +27,7 @@ from typing import Any
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.fitting.options import FitOptions
 from lasersurf.loader import dump, limits, load
+from lasersurf.triangulation.known_object import KnownObject
 from lasersurf.triangulation.laser_line import DetectionConfig
 from lasersurf.triangulation.triangulate import Cylinder
 
@@ -65,12 +67,18 @@ class ReconstructionOptions:
 @dataclass(frozen=True)
 class OutputConfig:
     """What a scan or replay writes beside the surface: a closed mesh, a STEP file, a Poisson mesh of
-    the cloud (``mesh_poisson.ply``, octree depth ``poisson_depth``)."""
+    the cloud (``mesh_poisson.ply``, octree depth ``poisson_depth``), the check of a known object
+    (``"sphere:DIAMETER"`` or ``"cylinder:DIAMETER"``, mm: its fitted size and form error)."""
 
     close: bool = False
     step: bool = False
     poisson: bool = False
     poisson_depth: int = field(default=8, metadata=limits(5, 12))
+    check: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.check is not None:
+            KnownObject.parse(self.check)  # a one-line error before any scan
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from lasersurf.fitting.surface_io import write_mesh
 from lasersurf.fitting_outputs import fit_grid, write_report
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
+from lasersurf.triangulation.known_object import KnownObject, check_known_object
 from lasersurf.triangulation.meshing import PoissonMesh, poisson_mesh
 from lasersurf.triangulation.rig import RigModel
 
@@ -128,6 +129,8 @@ def finish(
         report["poisson"] = {"file": POISSON_FILE, **mesh.report()}
         seconds["poisson"] = time.perf_counter() - t2
     scan["seconds"] = {**scan.get("seconds", {}), **seconds}
+    if config.output.check is not None:
+        report["check"] = check_known_object(cloud, normals, KnownObject.parse(config.output.check))
     if truth is not None:
         report["accuracy"] = accuracy(truth, cloud, result.tessellate()[0],
                                       poisson=mesh.vertices if mesh is not None else None)

@@ -31,6 +31,9 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                         help="also write surface.step for CAD (needs the optional extra 'cad')")
     parser.add_argument("--poisson", action="store_const", const=True, default=None,
                         help="also write mesh_poisson.ply: a Poisson mesh of the oriented cloud (any shape)")
+    parser.add_argument("--check", metavar="SHAPE:MM",
+                        help="the object is a known sphere or cylinder (sphere:25.4, cylinder:30): report its fitted "
+                             "diameter and form error, to check the rig's accuracy")
 
 
 def config_from_args(args: argparse.Namespace) -> ScannerConfig:
@@ -50,15 +53,16 @@ class Overrides:
     close: bool | None = None
     step: bool | None = None
     poisson: bool | None = None
+    check: str | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Overrides:
         return cls(steps=args.steps, threshold=args.threshold, close=args.close, step=args.step_file,
-                   poisson=args.poisson)
+                   poisson=args.poisson, check=args.check)
 
     def __call__(self, config: ScannerConfig) -> ScannerConfig:
         config = config.override("plan", steps_per_revolution=self.steps)
-        config = config.override("output", close=self.close, step=self.step, poisson=self.poisson)
+        config = config.override("output", close=self.close, step=self.step, poisson=self.poisson, check=self.check)
         return config.override("fit", threshold=self.threshold)
 
 
@@ -78,6 +82,16 @@ def rig_from(path: Path | None, *, required: bool) -> RigModel | None:
     return RigModel.from_toml(path)
 
 
+def check_line(check: dict[str, Any]) -> str:
+    """One line of a known object's check: fitted size against the nominal one, form error."""
+    line = (f"check {check['shape']} {check['nominal_diameter_mm']:g} mm: fitted diameter {check['diameter_mm']:.3f} mm "
+            f"({check['size_error_mm']:+.3f}), form error RMS {check['form_error_rms_mm']:.3f} mm, peak to valley "
+            f"{check['form_error_pv_mm']:.3f} mm over {check['points']} points ({check['outliers']} outliers)")
+    if "axis_tilt_deg" in check:
+        line += f", axis tilted {check['axis_tilt_deg']:.2f} deg"
+    return line
+
+
 def log_summary(report: dict[str, Any], outdir: Path) -> None:
     fit = report["fit"]["final"]
     scan = report["scan"]
@@ -92,5 +106,7 @@ def log_summary(report: dict[str, Any], outdir: Path) -> None:
         if "poisson" in acc:
             line += f" (Poisson mesh RMS {acc['poisson']['rms']:.3g} mm)"
     logging.getLogger("lasersurf").info("%s; outputs in %s", line, outdir)
+    if "check" in report:
+        logging.getLogger("lasersurf").info(check_line(report["check"]))
     if "warning" in report["fit"]:
         logging.getLogger("lasersurf").warning("warning: %s", report["fit"]["warning"])

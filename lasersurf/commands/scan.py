@@ -12,11 +12,13 @@ from lasersurf.scanning import real_scan, simulated_scan
 EPILOG = """examples:
   lasersurf scan --simulate -o out/scan                          # built-in vase, simulated Ciclop
   lasersurf scan --simulate --object sphere --steps 90 --noise none -o out/sphere
+  lasersurf scan --config configs/ciclop.toml --calibration calib/rig.toml --check sphere:25.4 -o out/ball
   lasersurf scan --config configs/ciclop.toml --calibration calib/rig.toml -o out/mug
   lasersurf scan --config configs/ciclop.toml --calibration calib/rig.toml --resume out/mug/session -o out/mug
 
-outputs in OUTDIR: session/ (the recording), cloud.ply, grid.npz, surface.json, surface.obj,
-mesh.ply, preview.png, report.json; with --simulate also ground_truth/object.ply and
+outputs in OUTDIR: session/ (the recording), cloud.ply (with normals), grid.npz, surface.json, surface.obj,
+mesh.ply, preview.png, report.json (with --check the known object's fitted size and form error);
+mesh_poisson.ply with --poisson; with --simulate also ground_truth/object.ply and
 ground_truth/rig.toml, and the accuracy against them in report.json.
 """
 
