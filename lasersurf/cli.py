@@ -17,13 +17,13 @@ from lasersurf.acquisition import AcquisitionError
 from lasersurf.acquisition.runner import TerminatedError
 from lasersurf.fitting import FittingError
 from lasersurf import __version__
-from lasersurf.commands import batch, calibrate, detect, fit, info, replay, scan, serve, sim_board
+from lasersurf.commands import batch, calibrate, detect, fit, info, merge, replay, scan, serve, sim_board
 from lasersurf.config import ConfigError
 from lasersurf.scanning import ScanFailedError, ScanInterruptedError
 from lasersurf.simulators import SimulatorError
 from lasersurf.triangulation import TriangulationError
 
-COMMANDS = (scan, replay, batch, calibrate, fit, info, detect, serve, sim_board)
+COMMANDS = (scan, replay, merge, batch, calibrate, fit, info, detect, serve, sim_board)
 STAGE_ERRORS = (FittingError, AcquisitionError, TriangulationError, SimulatorError, ConfigError)
 EXIT_FAILED = 1
 EXIT_USER_ERROR = 2
