@@ -24,12 +24,14 @@ from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, Term
 from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
 from lasersurf.devices import open_rig
+from lasersurf.fitting import Grid
 from lasersurf.fitting.surface_io import write_mesh
 from lasersurf.fitting_outputs import fit_grid, write_report
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
 from lasersurf.triangulation.known_object import KnownObject, check_known_object
-from lasersurf.triangulation.meshing import PoissonMesh, poisson_mesh
+from lasersurf.triangulation.meshing import MeshingError, PoissonMesh, poisson_mesh
+from lasersurf.triangulation.normals import grid_normals
 from lasersurf.triangulation.rig import RigModel
 
 log = logging.getLogger("lasersurf")
@@ -146,6 +148,17 @@ def write_poisson(outdir: Path, points: np.ndarray, normals: np.ndarray, *, dept
     mesh = poisson_mesh(points, normals, depth=depth)
     write_mesh(mesh.vertices, mesh.triangles, outdir / POISSON_FILE)
     return mesh
+
+
+def write_grid_poisson(outdir: Path, grid: Grid, *, depth: int = 8) -> PoissonMesh:
+    """``mesh_poisson.ply`` of a grid's samples, their normals from the grid neighbourhood facing
+    the grid's viewpoints (what ``lasersurf fit --poisson`` writes)."""
+    if grid.viewpoints is None:
+        raise MeshingError("--poisson: this grid has no viewpoints to orient its normals by (the grid.npz of a "
+                           "lasersurf scan has them); fit without --poisson")
+    normals, _ = grid_normals(grid.points, grid.viewpoints, periodic=grid.periodic)
+    ok = grid.valid
+    return write_poisson(outdir, grid.points[ok], normals[ok], depth=depth)
 
 
 def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points: np.ndarray, *,

@@ -10,6 +10,7 @@ from lasersurf.commands.options import add_output_options
 from lasersurf.fitting import FitOptions
 from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
 from lasersurf.output_folder import claim_output_folder
+from lasersurf.scanning import POISSON_FILE, write_grid_poisson
 
 EPILOG = """examples:
   lasersurf fit builtin:sphere -o out/sphere --threshold 0.05
@@ -69,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="cap the top and bottom of a turntable scan: a watertight mesh (printable)")
     parser.add_argument("--step", dest="step_file", action="store_true",
                         help="also write surface.step (needs the optional extra 'cad')")
+    parser.add_argument("--poisson", action="store_true",
+                        help="also write mesh_poisson.ply, a Poisson mesh of the samples (a scan's grid: it has the "
+                             "viewpoints that orient their normals)")
     parser.set_defaults(func=run)
 
 
@@ -80,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         "%s: %d x %d grid, %d samples, %s, units %s",
         args.input, *grid.shape, grid.valid_count, "periodic" if grid.periodic else "open", grid.units,
     )
+    poisson = write_grid_poisson(args.output, grid) if args.poisson else None
     options = FitOptions(
         threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
         quantile=args.quantile, jump=args.jump, cuts=args.cuts, bridge=args.bridge,
@@ -88,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         grid, args.output, input_path=args.input, options=options, mesh_format=args.mesh_format,
         mesh_step=args.mesh_step, step_file=args.step_file, close=args.close,
     )
+    if poisson is not None:
+        report["poisson"] = {"file": POISSON_FILE, **poisson.report()}
     write_report(args.output, report)
     final = report["final"]
     logging.getLogger("lasersurf").info(

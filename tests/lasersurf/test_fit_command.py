@@ -204,3 +204,31 @@ def test_console_entry_points_run() -> None:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         assert done.returncode == 0, done.stderr
         assert "lasersurf" in done.stdout
+
+
+def test_poisson_of_a_scan_grid_lies_on_its_samples(tmp_path: Path, data_dir: Path) -> None:
+    grid_path = data_dir / "animal-scan" / "grid.npz"
+    out = tmp_path / "out"
+    assert main(["-q", "fit", str(grid_path), "-o", str(out), "--threshold", "0.2", "--poisson"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    mesh = o3d.io.read_triangle_mesh(str(out / "mesh_poisson.ply"))
+    assert report["poisson"]["vertices"] == len(mesh.vertices) > 1000
+    # the samples lie on the mesh (open3d distances from the grid's samples to the mesh)
+    from lasersurf.fitting.grid_io import read_grid
+    import numpy as np
+
+    grid = read_grid(grid_path)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    d = scene.compute_distance(o3d.core.Tensor(grid.points[grid.valid].astype(np.float32))).numpy()
+    assert np.median(d) < 0.1 and np.quantile(d, 0.95) < 0.5
+
+
+def test_poisson_of_a_grid_without_viewpoints_is_one_line_before_fitting(tmp_path: Path, capsys) -> None:
+    grid_path = tmp_path / "sphere.npz"
+    write_grid(sphere(), grid_path)
+    out = tmp_path / "out"
+    assert main(["-q", "fit", str(grid_path), "-o", str(out), "--threshold", "0.05", "--poisson"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no viewpoints" in err and len(err.splitlines()) == 1
+    assert not (out / "report.json").exists() and not (out / "surface.json").exists()
