@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter
 
-from lasersurf.fitting.closest import WINDOW, Closest, parametric_distance, surface_distance
+from lasersurf.fitting.closest import WINDOW, Closest, parametric_distance, ragged, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
 from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
 from lasersurf.fitting.errors import FitParameterError, GridError
@@ -245,13 +245,6 @@ class FitResult:
         )
 
 
-def _ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Owner index and offset within its owner, for ``counts[i]`` consecutive items per owner."""
-    owner = np.repeat(np.arange(len(counts)), counts)
-    offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-    return owner, offset
-
-
 def _initial_lines(count: int, squares: int, *, periodic: bool) -> np.ndarray:
     if periodic:
         return np.floor(np.arange(squares + 1) * count / squares + 0.5).astype(np.int64)
@@ -309,9 +302,10 @@ class _Region:
         self.data = {name: np.empty((0, 3)) for name in ("position", "normal", "tu", "tv", "twist")}
         self.derived = np.empty(0, dtype=bool)
         self.container = np.empty(0, dtype=np.int64)
-        self.errors = np.full((self.rows, self.cols), np.nan)  # exact, or an upper bound
-        self.exact = np.zeros((self.rows, self.cols), dtype=bool)
         self.sample_rows, self.sample_cols = np.nonzero(self.valid)
+        self.sample_points = self.points[self.sample_rows, self.sample_cols]
+        self.error = np.full(len(self.sample_rows), np.nan)  # per sample: exact, or an upper bound
+        self.exact = np.zeros(len(self.sample_rows), dtype=bool)
 
     # -- vertices -----------------------------------------------------------------------------
 
@@ -348,7 +342,7 @@ class _Region:
     def owner_map(self, cells: np.ndarray) -> np.ndarray:
         r0, r1, c0, c1 = cells.T
         hr, hc = r1 - r0, c1 - c0
-        leaf, local = _ragged(hr * hc)
+        leaf, local = ragged(hr * hc)
         owner = np.full((self.rows - 1, self.ncells), -1, dtype=np.int64)
         owner[r0[leaf] + local // hc[leaf], np.mod(c0[leaf] + local % hc[leaf], self.ncells)] = leaf
         return owner
@@ -476,7 +470,8 @@ class _Region:
         it decides something.
         """
         rr, cc = self.sample_rows, self.sample_cols
-        if dirty is not None:
+        take = slice(None)
+        if dirty is not None and len(dirty) < surface.patch_count:
             changed = np.zeros(surface.patch_count, dtype=bool)
             changed[dirty] = True
             cells = changed[surface.owner]
@@ -489,18 +484,20 @@ class _Region:
             else:
                 c_hi, c_lo = np.minimum(cc, self.ncells - 1), np.maximum(cc - 1, 0)
             hit = near[r_lo, c_lo] | near[r_lo, c_hi] | near[r_hi, c_lo] | near[r_hi, c_hi]
-            rr, cc = rr[hit], cc[hit]
-        if len(rr) == 0:
-            return
-        self.errors[rr, cc] = parametric_distance(surface, self.points[rr, cc], rr, cc)
-        self.exact[rr, cc] = False
+            take = np.flatnonzero(hit)
+            if len(take) == 0:
+                return
+        self.error[take] = parametric_distance(surface, self.sample_points[take], rr[take], cc[take])
+        self.exact[take] = False
 
     def project(self, surface: BezierSurface, take: np.ndarray, pool: ThreadPoolExecutor | None, workers: int) -> None:
         """Exact distances of the samples ``take`` (indices into ``sample_rows``)."""
-        rr, cc = self.sample_rows[take], self.sample_cols[take]
-        closest = measure_distances(surface, self.points[rr, cc], rr, cc, scale=self.scale, pool=pool, workers=workers)
-        self.errors[rr, cc] = closest.distance
-        self.exact[rr, cc] = True
+        closest = measure_distances(
+            surface, self.sample_points[take], self.sample_rows[take], self.sample_cols[take], scale=self.scale,
+            pool=pool, workers=workers,
+        )
+        self.error[take] = closest.distance
+        self.exact[take] = True
 
     def sample_leaves(self, surface: BezierSurface) -> np.ndarray:
         """The leaf of each sample: the one owning its half-open cell (the grid's last row and
@@ -521,12 +518,13 @@ class _Region:
         returned statistic is then over the threshold exactly where the exact one is.
         """
         leaf = self.sample_leaves(surface)
-        rr, cc = self.sample_rows, self.sample_cols
+        by_leaf = np.argsort(leaf, kind="stable")
+        leaf_sorted = leaf[by_leaf]
+        starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]]) if len(leaf) else np.zeros(0, int)
         per_leaf = 1
         while True:
-            err = self.errors[rr, cc]
-            exact = self.exact[rr, cc]
-            stat = _leaf_statistic(leaf, err, surface.patch_count, quantile)
+            err, exact = self.error, self.exact
+            stat = _leaf_statistic(leaf_sorted, starts, err[by_leaf], surface.patch_count, quantile)
             over = stat > threshold
             bounded = ~exact & (err > threshold)
             if quantile >= 1.0:
@@ -550,11 +548,9 @@ class _Region:
     def exact_max(self, surface: BezierSurface, pool: ThreadPoolExecutor | None, workers: int) -> float:
         """The exact maximum distance of the samples: projected in decreasing order of their
         bounds until no bound exceeds the largest exact distance found."""
-        rr, cc = self.sample_rows, self.sample_cols
         batch = 256
         while True:
-            err = self.errors[rr, cc]
-            exact = self.exact[rr, cc]
+            err, exact = self.error, self.exact
             found = float(err[exact].max()) if exact.any() else -np.inf
             cand = np.flatnonzero(~exact & (err > found))
             if len(cand) == 0:
@@ -565,23 +561,24 @@ class _Region:
             batch *= 4
 
 
-def _leaf_statistic(leaf: np.ndarray, err: np.ndarray, count: int, quantile: float) -> np.ndarray:
-    """Per leaf of ``count``: the maximum, or the quantile statistic, of ``err``; NaN when none."""
+def _leaf_statistic(leaf: np.ndarray, starts: np.ndarray, err: np.ndarray, count: int, quantile: float) -> np.ndarray:
+    """Per leaf of ``count``: the maximum, or the quantile statistic, of ``err``; NaN when none.
+
+    ``leaf`` and ``err`` are sorted by leaf, ``starts`` the first index of each leaf's run.
+    """
     stat = np.full(count, np.nan)
     if len(leaf) == 0:
         return stat
     if quantile >= 1.0:
-        stat[np.unique(leaf)] = -np.inf
-        np.maximum.at(stat, leaf, err)
+        stat[leaf[starts]] = np.maximum.reduceat(err, starts)
         return stat
     order = np.lexsort((err, leaf))  # by leaf, then by error
-    leaf_s, err_s = leaf[order], err[order]
-    starts = np.flatnonzero(np.r_[True, leaf_s[1:] != leaf_s[:-1]])
-    counts = np.diff(np.r_[starts, len(leaf_s)])
+    err_s = err[order]
+    counts = np.diff(np.r_[starts, len(leaf)])
     # the order statistic that leaves floor((1 - q) n) samples above it: a square of n
     # samples may have that many outliers (none while n < 1 / (1 - q))
     pick = starts + counts - 1 - np.floor((1.0 - quantile) * counts + 1e-9).astype(np.int64)
-    stat[leaf_s[starts]] = err_s[pick]
+    stat[leaf[starts]] = err_s[pick]
     return stat
 
 
@@ -637,7 +634,7 @@ def _fit_region(
         status = np.where(ok, ACCEPTED, np.where(stuck, FLAGGED, PENDING))
         tested = nets
         max_error = state.exact_max(surface, pool, workers)
-        err = state.errors[state.valid]
+        err = state.error
         passes.append({
             "depth": int(levels.max()), "new_points": new_points, "accumulated_points": len(state.vkey),
             "squares": len(cells), "accepted": int((status == ACCEPTED).sum()), "max_error": max_error,

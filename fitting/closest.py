@@ -219,24 +219,49 @@ def lattice_seeds(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The point of a ``size`` x ``size`` lattice (default :data:`SEED_LATTICE`) of each target's
     patch nearest to it: its parameters and its distance (a start in the basin of the patch's
-    global minimum, and an upper bound of it). Each patch's lattice is evaluated once."""
+    global minimum, and an upper bound of it).
+
+    Each patch's lattice is evaluated once. The targets of a patch are compared with its lattice
+    in one product of matrices, ``|L - x|^2 = |L|^2 - 2 L . x + |x|^2`` in the frame of the
+    patch's first lattice point (the patches of similar target counts batched together); the
+    distance returned is ``|L - x|`` of the point chosen.
+    """
     size = size or SEED_LATTICE
     t = np.linspace(0.0, 1.0, size)
     basis = bernstein(t)[0]  # (L, 4)
-    used, inverse = np.unique(patch, return_inverse=True)
+    used, inverse, counts = np.unique(patch, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
     lattice = np.einsum("ia,nabk,jb->nijk", basis, nets[used], basis, optimize=True).reshape(len(used), -1, 3)
-    u = np.empty(len(patch))
-    v = np.empty(len(patch))
-    dist = np.empty(len(patch))
-    step = max(1, CHUNK // size**2)
-    for start in range(0, len(patch), step):
-        sl = slice(start, start + step)
-        d = lattice[inverse[sl]] - targets[sl, None, :]
-        d2 = np.einsum("npk,npk->np", d, d)
-        k = np.argmin(d2, axis=1)
-        u[sl], v[sl] = t[k // size], t[k % size]
-        dist[sl] = np.sqrt(d2[np.arange(len(k)), k])
-    return u, v, dist
+    origin = lattice[:, 0]
+    local = lattice - origin[:, None, :]
+    lengths = np.einsum("npk,npk->np", local, local)
+    across = np.ascontiguousarray(-2.0 * local.transpose(0, 2, 1))  # (U, 3, L)
+    nearest = np.empty(len(patch), dtype=np.int64)
+    order = np.argsort(inverse, kind="stable")  # targets by patch
+    first = np.cumsum(counts) - counts
+    bucket = np.ceil(np.log2(counts)).astype(np.int64)  # patches of up to 2^b targets together
+    for b in np.unique(bucket):
+        group = np.flatnonzero(bucket == b)
+        width = int(counts[group].max())
+        step = max(1, CHUNK * 16 // (width * size**2))
+        for start in range(0, len(group), step):
+            ps = group[start:start + step]
+            owner, offset = ragged(counts[ps])
+            which = order[first[ps][owner] + offset]  # (n,) targets of these patches, by patch
+            x = np.zeros((len(ps), width, 3))
+            x[owner, offset] = targets[which] - origin[ps][owner]
+            score = np.matmul(x, across[ps])  # (p, width, L): |L - x|^2 - |x|^2
+            score += lengths[ps][:, None, :]
+            nearest[which] = np.argmin(score, axis=2)[owner, offset]
+    d = lattice[inverse, nearest] - targets
+    return t[nearest // size], t[nearest % size], np.sqrt(np.einsum("nk,nk->n", d, d))
+
+
+def ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Owner index and offset within its owner, for ``counts[i]`` consecutive items per owner."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, offset
 
 
 def _candidates(surface: BezierSurface, rows: np.ndarray, cols: np.ndarray, window: int) -> np.ndarray:
@@ -278,7 +303,8 @@ def tensor_seeds(
 
     Samples sit on their patch's lattice of grid indices, so the patches of one shape are
     evaluated together on their whole tensor grid of parameters (two products of small dense
-    matrices), then the samples' points are picked out.
+    matrices), then the samples' points are picked out; where the samples are few for those
+    lattices, their points alone are evaluated.
 
     Parameters
     ----------
@@ -311,15 +337,26 @@ def tensor_seeds(
     for g, (h_u, h_v) in enumerate(shapes):
         sel = np.flatnonzero(group == g)
         used = present[patch_group == g]
-        slot[used] = np.arange(len(used))
-        flat = (slot[patch[sel]] * (h_u + 1) + i[sel]) * (h_v + 1) + j[sel]
+        if 4 * len(sel) < len(used) * (h_u + 1) * (h_v + 1):
+            # few points of these patches' lattices wanted: those alone
+            ev = evaluate_nets(surface.control_nets[patch[sel]], i[sel] / h_u, j[sel] / h_v, order=order)
+            for k in range(len(pairs)):
+                out[k][sel] = ev[k]
+            continue
+        p = len(used)
+        slot[used] = np.arange(p)
+        flat = (j[sel] * (h_u + 1) + i[sel]) * p + slot[patch[sel]]  # rows of the (J, I, p) blocks
         bu = bernstein(np.arange(h_u + 1) / h_u, order)
         bv = bernstein(np.arange(h_v + 1) / h_v, order)
-        nets = surface.control_nets[used]
-        rows_u = [np.einsum("ia,pabk->pibk", b, nets, optimize=True) for b in bu]  # (p, I, 4, 3)
+        nets = surface.control_nets[used].transpose(1, 0, 2, 3).reshape(4, -1)  # (a, p * b * k)
+        # contract u (a) then v (b), each as one product of matrices: (b, I * p * k) then (J, I * p * k)
+        rows_u = [(b @ nets).reshape(h_u + 1, p, 4, 3).transpose(2, 0, 1, 3).reshape(4, -1) for b in bu]
         for k, (du, dv) in enumerate(pairs):
-            block = np.einsum("jb,pibk->pijk", bv[dv], rows_u[du], optimize=True).reshape(-1, 3)
-            out[k][sel] = block[flat]
+            block = (bv[dv] @ rows_u[du]).reshape(-1, 3)
+            if len(sel) == len(patch):  # one shape: every sample
+                out[k] = np.take(block, flat, axis=0)
+            else:
+                out[k][sel] = np.take(block, flat, axis=0)
     return out
 
 

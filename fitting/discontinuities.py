@@ -389,25 +389,34 @@ def covered_cells(labels: np.ndarray, cut_rows: np.ndarray, cut_cols: np.ndarray
     (R - 1, C - 1) or (R - 1, C) int
     """
     a, b = _col_shift(labels, periodic)  # left / right corners
-    corners = np.stack([a[:-1], b[:-1], a[1:], b[1:]])  # A B C D: (4, R-1, K)
+    corner_a, corner_b, corner_c, corner_d = a[:-1], b[:-1], a[1:], b[1:]
     cut_l, cut_r = _col_shift(cut_rows, periodic)
+    cut_ab, cut_cd = cut_cols[:-1], cut_cols[1:]
+    # most cells: four corners of one region, no edge cut
+    out = np.where(
+        (corner_a >= 0) & (corner_a == corner_b) & (corner_a == corner_c) & (corner_a == corner_d)
+        & ~(cut_ab | cut_cd | cut_l | cut_r), corner_a, -1,
+    )  # fmt: skip
+    rest = np.nonzero(out < 0)
+    corners = np.stack([corner_a[rest], corner_b[rest], corner_c[rest], corner_d[rest]])  # A B C D: (4, M)
     # the cell's edges A-B, C-D, A-C, B-D
-    edges = ((0, 1, cut_cols[:-1]), (2, 3, cut_cols[1:]), (0, 2, cut_l), (1, 3, cut_r))
-    group = np.broadcast_to(np.arange(4)[:, None, None], corners.shape).copy()
+    edges = ((0, 1, cut_ab[rest]), (2, 3, cut_cd[rest]), (0, 2, cut_l[rest]), (1, 3, cut_r[rest]))
+    group = np.broadcast_to(np.arange(4)[:, None], corners.shape).copy()
     for _ in range(3):  # a path through the cell has at most three edges
         for i, j, cut in edges:
             joined = (corners[i] >= 0) & (corners[i] == corners[j]) & ~cut
             low = np.minimum(group[i], group[j])
             group[i] = np.where(joined, low, group[i])
             group[j] = np.where(joined, low, group[j])
-    out = np.full(corners.shape[1:], -1, dtype=np.int64)
     found = np.zeros(corners.shape[1:], dtype=np.int64)
+    region = np.full(corners.shape[1:], -1, dtype=np.int64)
     for g in range(4):
         members = (group == g) & (corners >= 0)
         big = members.sum(axis=0) >= 2
         found += big
-        out = np.where(big, corners[g], out)  # a group is named after its lowest corner
-    return np.where(found == 1, out, -1)
+        region = np.where(big, corners[g], region)  # a group is named after its lowest corner
+    out[rest] = np.where(found == 1, region, -1)
+    return out
 
 
 def _cell_corners(cell_region: np.ndarray, labels: np.ndarray, periodic: bool) -> np.ndarray:
