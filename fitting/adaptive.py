@@ -470,7 +470,7 @@ class _Region:
         it decides something.
         """
         rr, cc = self.sample_rows, self.sample_cols
-        take = slice(None)
+        take: slice | np.ndarray = slice(None)
         if dirty is not None and len(dirty) < surface.patch_count:
             changed = np.zeros(surface.patch_count, dtype=bool)
             changed[dirty] = True
