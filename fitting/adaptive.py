@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter
 
-from lasersurf.fitting.closest import WINDOW, Closest, parametric_distance, ragged, surface_distance
+from lasersurf.fitting.closest import WINDOW, Closest, own_cells, parametric_distance, ragged, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
 from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
 from lasersurf.fitting.errors import FitParameterError, GridError
@@ -51,6 +51,8 @@ PENDING, ACCEPTED, FLAGGED = 0, 1, 2
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
 #: Fewer samples to measure than this are not worth sharing out over threads.
 PARALLEL_SAMPLES = 200_000
+#: Samples per piece of a shared-out measure (its memory grows with it).
+PIECE_SAMPLES = 1 << 17
 
 
 @dataclass(frozen=True)
@@ -257,22 +259,33 @@ def measure_distances(
 ) -> Closest:
     """:func:`~lasersurf.fitting.closest.surface_distance`, shared out over threads when worth it.
 
-    Each thread works on its own samples with numpy, which releases the GIL; the result does not
-    depend on the number of threads.
+    Each thread works on its own pieces of samples (those of whole patches, each sample's own)
+    with numpy, which releases the GIL; the result does not depend on the number of threads.
     """
     n = len(rows)
     if pool is None or workers < 2 or n < PARALLEL_SAMPLES:
         return surface_distance(surface, points, rows, cols, scale=scale)
     _ = surface.owner, surface.net_frames  # computed once, before the threads read them
-    bounds = np.linspace(0, n, workers + 1).astype(np.int64)
+    # pieces of whole patches (each sample's own), about PIECE_SAMPLES each, for memory
+    own = surface.owner[own_cells(surface, rows, cols)]
+    order = np.argsort(own, kind="stable")
+    ranked = own[order]
+    pieces = max(workers, -(-n // PIECE_SAMPLES))
+    cuts = np.linspace(0, n, pieces + 1).astype(np.int64)[1:-1]
+    bounds = np.unique(np.r_[0, np.searchsorted(ranked, ranked[cuts], side="left"), n])
     parts = list(pool.map(
         lambda k: surface_distance(
-            surface, points[bounds[k]:bounds[k + 1]], rows[bounds[k]:bounds[k + 1]], cols[bounds[k]:bounds[k + 1]],
-            scale=scale,
+            surface, points[order[bounds[k]:bounds[k + 1]]], rows[order[bounds[k]:bounds[k + 1]]],
+            cols[order[bounds[k]:bounds[k + 1]]], scale=scale,
         ),
-        range(workers),
+        range(len(bounds) - 1),
     ))  # fmt: skip
-    return Closest(*(np.concatenate([getattr(p, name) for p in parts]) for name in Closest.__dataclass_fields__))
+    out = {}
+    for name in Closest.__dataclass_fields__:
+        joined = np.concatenate([getattr(p, name) for p in parts])
+        out[name] = np.empty_like(joined)
+        out[name][order] = joined
+    return Closest(**out)
 
 
 class _Region:

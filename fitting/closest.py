@@ -303,8 +303,8 @@ def tensor_seeds(
 
     Samples sit on their patch's lattice of grid indices, so the patches of one shape are
     evaluated together on their whole tensor grid of parameters (two products of small dense
-    matrices), then the samples' points are picked out; where the samples are few for those
-    lattices, their points alone are evaluated.
+    matrices), then the samples' points are picked out; where a patch has few samples for its
+    lattice, their points alone are evaluated.
 
     Parameters
     ----------
@@ -326,7 +326,8 @@ def tensor_seeds(
     pairs = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))[: (1, 3, 6)[order]]
     out = [np.empty((len(patch), 3)) for _ in pairs]
     # group the patches (not the samples) by shape
-    present = np.flatnonzero(np.bincount(patch, minlength=surface.patch_count))
+    counts = np.bincount(patch, minlength=surface.patch_count)
+    present = np.flatnonzero(counts)
     pr0, pr1, pc0, pc1 = surface.cells[present].T
     shapes, patch_group = np.unique(np.stack([pr1 - pr0, pc1 - pc0], axis=1), axis=0, return_inverse=True)
     patch_group = patch_group.ravel()
@@ -334,29 +335,47 @@ def tensor_seeds(
     group_of[present] = patch_group
     slot = np.zeros(surface.patch_count, dtype=np.int64)
     group = group_of[patch]
+    # a patch with few of its lattice's points wanted has those alone evaluated (decided per
+    # patch, so a sample's values do not depend on the other samples of the call)
+    few = np.zeros(surface.patch_count, dtype=bool)
+    few[present] = 4 * counts[present] < (pr1 - pr0 + 1) * (pc1 - pc0 + 1)
+    alone = few[patch]
+    if alone.any():
+        sel = np.flatnonzero(alone)
+        ev = surface.evaluate(patch[sel], i[sel] / (r1 - r0)[sel], j[sel] / (c1 - c0)[sel], order=order)
+        for k in range(len(pairs)):
+            out[k][sel] = ev[k]
+    # the lattices of all patches of a shape in one (J, I, patch) block each, the blocks end to
+    # end: one take per derivative picks every sample's point
+    lattice = ~few[present]
+    size = (pr1 - pr0 + 1) * (pc1 - pc0 + 1)
+    total = int(size[lattice].sum())
+    blocks = np.empty((len(pairs), total, 3))
+    where = np.zeros(len(patch), dtype=np.int64)
+    start = 0
     for g, (h_u, h_v) in enumerate(shapes):
-        sel = np.flatnonzero(group == g)
-        used = present[patch_group == g]
-        if 4 * len(sel) < len(used) * (h_u + 1) * (h_v + 1):
-            # few points of these patches' lattices wanted: those alone
-            ev = evaluate_nets(surface.control_nets[patch[sel]], i[sel] / h_u, j[sel] / h_v, order=order)
-            for k in range(len(pairs)):
-                out[k][sel] = ev[k]
+        used = present[(patch_group == g) & lattice]
+        if len(used) == 0:
             continue
+        sel = np.flatnonzero((group == g) & ~alone)
         p = len(used)
         slot[used] = np.arange(p)
-        flat = (j[sel] * (h_u + 1) + i[sel]) * p + slot[patch[sel]]  # rows of the (J, I, p) blocks
+        where[sel] = start + (j[sel] * (h_u + 1) + i[sel]) * p + slot[patch[sel]]
         bu = bernstein(np.arange(h_u + 1) / h_u, order)
         bv = bernstein(np.arange(h_v + 1) / h_v, order)
         nets = surface.control_nets[used].transpose(1, 0, 2, 3).reshape(4, -1)  # (a, p * b * k)
         # contract u (a) then v (b), each as one product of matrices: (b, I * p * k) then (J, I * p * k)
         rows_u = [(b @ nets).reshape(h_u + 1, p, 4, 3).transpose(2, 0, 1, 3).reshape(4, -1) for b in bu]
+        stop = start + p * (h_u + 1) * (h_v + 1)
         for k, (du, dv) in enumerate(pairs):
-            block = (bv[dv] @ rows_u[du]).reshape(-1, 3)
-            if len(sel) == len(patch):  # one shape: every sample
-                out[k] = np.take(block, flat, axis=0)
-            else:
-                out[k][sel] = np.take(block, flat, axis=0)
+            np.matmul(bv[dv], rows_u[du], out=blocks[k, start:stop].reshape(h_v + 1, -1))
+        start = stop
+    if total and not alone.any():
+        out = [np.take(blocks[k], where, axis=0) for k in range(len(pairs))]
+    elif total:
+        rest = np.flatnonzero(~alone)
+        for k in range(len(pairs)):
+            out[k][rest] = np.take(blocks[k], where[rest], axis=0)
     return out
 
 

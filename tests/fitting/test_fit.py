@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lasersurf.fitting import BezierSurface, FitParameterError, GridError, fit, measure_continuity
+from lasersurf.fitting import BezierSurface, FitParameterError, GridError, adaptive, fit, measure_continuity
 from lasersurf.fitting.adaptive import ACCEPTED, FLAGGED
 from lasersurf.fitting.grid import Grid
 from lasersurf.fitting.grid_io import read_grid
@@ -312,7 +312,10 @@ def test_bad_options_give_clear_errors(options, message):
         fit(sphere(), **options)
 
 
-def test_fit_is_deterministic_and_independent_of_the_threads():
+def test_fit_is_deterministic_and_independent_of_the_threads(monkeypatch):
+    # small pieces: this grid's distances are shared out over the threads, several pieces each
+    monkeypatch.setattr(adaptive, "PARALLEL_SAMPLES", 100)
+    monkeypatch.setattr(adaptive, "PIECE_SAMPLES", 500)
     a = fit(vase(noise=0.01, rng=7), threshold=0.03, workers=1)
     b = fit(vase(noise=0.01, rng=7), threshold=0.03, workers=3)
     assert np.array_equal(a.control_nets, b.control_nets)
