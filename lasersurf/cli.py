@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import shlex
 import signal
@@ -13,25 +14,27 @@ from pathlib import Path
 
 import cv2
 
-from lasersurf.acquisition import AcquisitionError
-from lasersurf.acquisition.runner import TerminatedError
-from lasersurf.fitting import FittingError
 from lasersurf import __version__
-from lasersurf.commands import batch, calibrate, detect, fit, info, merge, replay, scan, serve, sim_board
-from lasersurf.config import ConfigError
-from lasersurf.scanning import ScanFailedError, ScanInterruptedError
-from lasersurf.simulators import SimulatorError
-from lasersurf.triangulation import TriangulationError
+from lasersurf.commands import HELP
 
-COMMANDS = (scan, replay, merge, batch, calibrate, fit, info, detect, serve, sim_board)
-STAGE_ERRORS = (FittingError, AcquisitionError, TriangulationError, SimulatorError, ConfigError)
+# the sub-commands, in the order of the help; each is lasersurf.commands.<name, "-" as "_">, imported
+# only when it is the one run (start-up stays quick: the stages load scipy, open3d... where used)
+COMMANDS = tuple(HELP)
 EXIT_FAILED = 1
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
 LOGGERS = ("lasersurf", "acquisition", "triangulation", "fitting", "simulators")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_of(argv: Sequence[str]) -> str | None:
+    """The sub-command named in ``argv``: its first word that is not an option (the top-level
+    options take no value), or None."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser, with every option of ``command`` (only its module is imported);
+    the other commands are listed with their one-line help."""
     parser = argparse.ArgumentParser(
         prog="lasersurf",
         description="Turntable laser-line 3-D scanning: from raw hardware to smooth surfaces.",
@@ -40,13 +43,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more messages")
     parser.add_argument("-q", "--quiet", action="store_true", help="errors only, no progress")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in COMMANDS:
-        command.register(sub)
+    for name in COMMANDS:
+        if name == command:
+            importlib.import_module(f"lasersurf.commands.{name.replace('-', '_')}").register(sub)
+        else:
+            sub.add_parser(name, help=HELP[name])
     for command_parser in sub.choices.values():  # also accepted after the command: lasersurf scan -q
         command_parser.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS, help="more messages")
         command_parser.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
                                     help="errors only, no progress")
     return parser
+
+
+def stage_errors() -> tuple[type[Exception], ...]:
+    """The stages' root errors: a user's mistake, printed as one line (imported when needed)."""
+    from lasersurf.acquisition import AcquisitionError
+    from lasersurf.config import ConfigError
+    from lasersurf.fitting import FittingError
+    from lasersurf.simulators import SimulatorError
+    from lasersurf.triangulation import TriangulationError
+
+    return (FittingError, AcquisitionError, TriangulationError, SimulatorError, ConfigError)
 
 
 def configure_logging(*, quiet: bool, verbose: int) -> None:
@@ -71,6 +88,7 @@ def resume_command(argv: Sequence[str], session: Path) -> str:
 @contextmanager
 def sigterm_stops_like_ctrl_c() -> Iterator[None]:
     """While the command runs, SIGTERM raises :class:`TerminatedError` (lasers off, stop document)."""
+    from lasersurf.acquisition.runner import TerminatedError
 
     def stop(signum: int, frame: object) -> None:
         raise TerminatedError(f"terminated ({signal.Signals(signum).name})")
@@ -90,28 +108,41 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; exit status 0 done, 1 scan failed (resumable), 2 bad input, 130 Ctrl-C."""
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our errors say it in one line
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(command_of(argv))
     args = parser.parse_args(argv)
     configure_logging(quiet=args.quiet, verbose=args.verbose)
     try:
         with sigterm_stops_like_ctrl_c():
             return int(args.func(args) or 0)
-    except STAGE_ERRORS as exc:
-        print(f"lasersurf {args.command}: error: {exc}", file=sys.stderr)
+    except BaseException as exc:
+        code = failure(exc, args.command, argv)
+        if code is None:
+            raise
+        return code
+
+
+def failure(exc: BaseException, command: str, argv: Sequence[str]) -> int | None:
+    """Print the one line for a command's failure and return its exit status (None: not ours)."""
+    from lasersurf.acquisition.runner import TerminatedError  # loaded already (the SIGTERM handler)
+
+    scanning = sys.modules.get("lasersurf.scanning")  # its errors come only once it is imported
+    if isinstance(exc, stage_errors()):
+        print(f"lasersurf {command}: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except ScanFailedError as exc:
-        print(f"lasersurf {args.command}: {exc}; continue it with: {resume_command(argv, exc.session)}",
+    if scanning is not None and isinstance(exc, scanning.ScanFailedError):
+        print(f"lasersurf {command}: {exc}; continue it with: {resume_command(argv, exc.session)}",
               file=sys.stderr)
         return EXIT_FAILED
-    except OSError as exc:  # a file or device the user named: missing, unwritable, disk full
+    if isinstance(exc, OSError):  # a file or device the user named: missing, unwritable, disk full
         where = f": {exc.filename}" if exc.filename else ""
-        print(f"lasersurf {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        print(f"lasersurf {command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except ScanInterruptedError as exc:
-        print(f"lasersurf {args.command}: interrupted; {exc}; continue it with: "
+    if scanning is not None and isinstance(exc, scanning.ScanInterruptedError):
+        print(f"lasersurf {command}: interrupted; {exc}; continue it with: "
               f"{resume_command(argv, exc.session)}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except KeyboardInterrupt as exc:
-        print(f"lasersurf {args.command}: {exc if isinstance(exc, TerminatedError) else 'interrupted'}",
+    if isinstance(exc, KeyboardInterrupt):
+        print(f"lasersurf {command}: {exc if isinstance(exc, TerminatedError) else 'interrupted'}",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+    return None

@@ -177,15 +177,16 @@ def run_task(task: Task, outdir: str) -> dict[str, Any]:
         ``status`` ("done" or "failed"), ``report`` (the written report) or ``error`` (one line),
         ``seconds`` (wall time on the worker) and ``worker`` (its address, when on a Dask worker).
     """
-    from lasersurf.cli import STAGE_ERRORS  # the errors the commands print as one line (late: cli imports us)
+    from lasersurf.cli import stage_errors  # the errors the commands print as one line
     from lasersurf.scanning import ScanFailedError
 
+    user_errors: tuple[type[Exception], ...] = (*stage_errors(), ScanFailedError, OSError)
     start = time.perf_counter()
     result: dict[str, Any] = {"worker": _worker_address()}
     try:
         result["report"] = task.execute(Path(outdir) / task.name)
         result["status"] = "done"
-    except (*STAGE_ERRORS, ScanFailedError, OSError) as exc:
+    except user_errors as exc:
         result["status"], result["error"] = "failed", error_line(exc)
     result["seconds"] = time.perf_counter() - start
     return result

@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from lasersurf.batch.runner import BatchResult, ClusterOptions, run_batch
-from lasersurf.batch.tasks import replay_tasks, simulate_tasks
+from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, config_from_args, rig_from
 from lasersurf.config import load_config
+
+if TYPE_CHECKING:
+    from lasersurf.batch.runner import BatchResult, ClusterOptions
 
 log = logging.getLogger("lasersurf")
 
@@ -32,7 +35,7 @@ Exit status 1 when a task failed (each failure is printed with its one-line erro
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "batch", help="replay many sessions, or simulate many objects x seeds, on a Dask cluster",
+        "batch", help=HELP["batch"],
         description="Run many replays or simulated scans as Dask tasks (a local cluster of worker processes, "
         "or a running scheduler), one output folder per task, and tabulate their figures.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -119,10 +122,15 @@ def positive_int(text: str) -> int:
 
 
 def cluster_options(args: argparse.Namespace) -> ClusterOptions:
+    from lasersurf.batch.runner import ClusterOptions
+
     return ClusterOptions(workers=args.workers, scheduler=args.scheduler, dashboard=args.dashboard)
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from lasersurf.batch.runner import run_batch  # late: dask, the stages and the fit load only when run
+    from lasersurf.batch.tasks import replay_tasks
+
     config = load_config(args.config) if args.config is not None else None
     tasks = replay_tasks(args.sessions, config=config, overrides=Overrides.from_args(args),
                          rig=rig_from(args.calibration, required=False))
@@ -131,6 +139,9 @@ def run_replay(args: argparse.Namespace) -> int:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    from lasersurf.batch.runner import run_batch
+    from lasersurf.batch.tasks import simulate_tasks
+
     config = config_from_args(args).override("simulation", object_size_mm=args.object_size, preset=args.preset)
     seeds = args.seeds if args.seeds is not None else [config.simulation.seed]
     tasks = simulate_tasks(config, objects=args.objects, seeds=seeds, noises=args.noise)

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrate
+from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
 from lasersurf.config import ConfigError, load_config
 from lasersurf.output_folder import claim_output_folder
@@ -33,7 +34,7 @@ with --simulate also ground_truth/rig.toml and, in report.json, the errors again
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "calibrate", help="calibrate the camera, the laser planes and the turntable (real rig or --simulate)",
+        "calibrate", help=HELP["calibrate"],
         description="Capture and record calibration views, then estimate the rig model.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )

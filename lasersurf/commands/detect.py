@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import rig_from
 from lasersurf.config import load_config
 from lasersurf.detecting import detect_frame, read_frame, write_image
@@ -24,7 +25,7 @@ line can fall on the crop cylinder, with --calibration and [reconstruction] mask
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "detect", help="find the laser line in one frame and write an overlay image with the figures",
+        "detect", help=HELP["detect"],
         description="Run the scan's laser-line detection on one frame (optionally minus a laser-off background) "
         "and write the frame with the detected line, the crop region and the figures drawn on it.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
 from lasersurf.fitting import FitOptions
 from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
@@ -40,7 +41,7 @@ def _quantile(text: str) -> float:
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "fit",
-        help="fit adaptive G1 Bezier patches to a grid",
+        help=HELP["fit"],
         description="Fit adaptive G1 bicubic Bezier patches to a rectangular grid (the seed paper's method) "
         "and write report.json, surface.json, surface.obj, mesh and preview.png.",
         epilog=EPILOG,

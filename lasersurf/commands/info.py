@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from lasersurf.acquisition.session import SessionReader
+from lasersurf.commands import HELP
 from lasersurf.session_info import info_lines
 
 EPILOG = """examples:
@@ -15,7 +16,7 @@ EPILOG = """examples:
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "info", help="describe a recorded session", description="Describe a recorded scan session.",
+        "info", help=HELP["info"], description="Describe a recorded scan session.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("session", type=Path, metavar="SESSION", help="session directory")

@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
 from lasersurf.output_folder import claim_output_folder
 from lasersurf.merging import MergeInputError, merge_scans
@@ -43,7 +44,7 @@ def _depth(text: str) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "merge", help="register scans of one object in several poses and merge them (cloud, Poisson mesh)",
+        "merge", help=HELP["merge"],
         description="Register scans of one object in several poses (turned over to see its top and bottom) onto "
         "the first: FPFH features + RANSAC, then point-to-plane ICP; merge them into one cloud and a Poisson mesh.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,

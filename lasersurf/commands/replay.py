@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, log_summary, rig_from
 from lasersurf.config import load_config
 from lasersurf.output_folder import claim_output_folder
-from lasersurf.scanning import replay_into
 
 EPILOG = """examples:
   lasersurf replay out/scan/session -o out/replay        # the options the scan was processed with
@@ -19,7 +19,7 @@ EPILOG = """examples:
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "replay", help="reprocess a recorded session into cloud, grid and surface",
+        "replay", help=HELP["replay"],
         description="Feed a recorded session to the same processing as a live scan (bit-identical results); "
         "without --config it uses the options recorded in the session.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -31,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.scanning import replay_into  # late: the stages load when it runs
+
     config = load_config(args.config) if args.config is not None else None
     rig = rig_from(args.calibration, required=False)
     claim_output_folder(args.output, overwrite=args.overwrite, session=args.session,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import add_config_options, config_from_args, log_summary, rig_from
 from lasersurf.output_folder import claim_output_folder
-from lasersurf.scanning import real_scan, simulated_scan
 
 EPILOG = """examples:
   lasersurf scan --simulate -o out/scan                          # built-in vase, simulated Ciclop
@@ -25,7 +25,7 @@ ground_truth/rig.toml, and the accuracy against them in report.json.
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "scan", help="scan an object (real rig or --simulate) into a cloud, a grid and a surface",
+        "scan", help=HELP["scan"],
         description="Scan a full turn, record it crash-safe, triangulate the laser lines and fit the surface.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -56,6 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.scanning import real_scan, simulated_scan  # late: the stages load when it runs
+
     config = config_from_args(args)
     config = config.override("board", port=args.port, dialect=args.board, baudrate=args.baud)
     config = config.override("camera", device=args.camera)

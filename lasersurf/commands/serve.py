@@ -6,10 +6,10 @@ import argparse
 import secrets
 from pathlib import Path
 
+from lasersurf.commands import HELP
 from lasersurf.commands.options import rig_from
 from lasersurf.config import ConfigError, load_config
 from lasersurf.web.security import is_loopback
-from lasersurf.web.server import serve
 
 EPILOG = """examples:
   lasersurf serve --simulate                                   # simulated Ciclop, http://127.0.0.1:8765/
@@ -26,7 +26,7 @@ stopped (its session kept for resuming), lasers and motor are switched off.
 
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "serve", help="the live view in the browser: set the rig up, adjust, scan, watch the cloud grow",
+        "serve", help=HELP["serve"],
         description="Serve the web view of a rig (real or --simulate): Rig, Adjust, Scan and Sessions pages.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -58,5 +58,7 @@ def run(args: argparse.Namespace) -> int:
     generated = False
     if token is None and not is_loopback(args.host):
         token, generated = secrets.token_urlsafe(16), True
+    from lasersurf.web.server import serve  # late: the web stack loads only when serving
+
     return serve(config, simulate=args.simulate, rig=rig, host=args.host, port=args.port, token=token,
                  token_generated=generated, data_dir=args.data, config_path=args.config, max_fps=args.max_fps)

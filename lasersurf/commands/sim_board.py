@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from lasersurf.acquisition.clock import SystemClock
+from lasersurf.commands import HELP
 from lasersurf.simulators.board import mock_firmware
 from lasersurf.simulators.fabscan_firmware import FABSCAN_BAUDRATE, FABSCAN_VERSION
 from lasersurf.simulators.firmware import BAUDRATE, BOOT_SECONDS, DEFAULT_NAME
@@ -24,7 +25,7 @@ DEFAULTS = {"horus": (DEFAULT_NAME, BAUDRATE), "fabscan": (FABSCAN_VERSION, FABS
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim-board`` parser to the CLI."""
     parser = subparsers.add_parser(
-        "sim-board", help="serve a mock scanner board (horus-fw or FabScan) on a pseudo-terminal",
+        "sim-board", help=HELP["sim-board"],
         description="Serve a mock horus-fw 0.2 (or FabScan) board on a pty; prints its path, serves until Ctrl-C.")
     parser.add_argument("--pty", action="store_true", required=True,
                         help="serve on a new pseudo-terminal (the only mode so far)")

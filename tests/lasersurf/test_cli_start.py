@@ -1,0 +1,59 @@
+"""The command line starts light: the heavy libraries load only in the commands that use them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from lasersurf.cli import COMMANDS, main
+
+HEAVY = ("open3d", "matplotlib", "scipy.spatial", "dask", "distributed", "uvicorn", "starlette")
+
+
+def _loaded_after(code: str) -> set[str]:
+    probe = f"import sys\n{code}\nimport json\nprint(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stdout
+    return set(json.loads(out.splitlines()[-1]))
+
+
+def test_importing_the_cli_loads_no_heavy_library():
+    loaded = _loaded_after("import lasersurf.cli")
+    assert "lasersurf.cli" in loaded
+    assert not loaded & set(HEAVY)
+
+
+def test_the_top_level_help_imports_no_command():
+    code = ("import contextlib, io\nfrom lasersurf.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n    main(['--help'])")
+    loaded = _loaded_after(code)
+    assert not loaded & set(HEAVY)
+    assert not {m for m in loaded if m.startswith("lasersurf.commands.")}
+
+
+def test_the_top_level_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    for name in COMMANDS:
+        assert f"    {name} " in out
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_each_command_has_its_full_help(name, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["-q", name, "--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: lasersurf {name} ")
+    assert "--quiet" in out
+
+
+def test_an_unknown_command_is_one_usage_error(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["scna"])
+    assert stop.value.code == 2
+    assert "invalid choice: 'scna'" in capsys.readouterr().err
