@@ -1,0 +1,99 @@
+"""Recorded frames: size, encode and decode time of the lossless choices, and the frame hashes.
+
+Run: ``.venv/bin/python -m benchmarks frames_bench``. Three 960 x 1280 frames of the demo's
+simulated Ciclop (laser off, laser 1, laser 2 at 30 deg; sensor noise as in ``make demo``), each
+choice round-tripped (the decoded pixels must equal the frame: lossless) and timed, best of
+``REPEATS``; baseline in the same run: a copy of the frame. ``crop`` is the bounding box of both
+lasers' footprints in the crop cylinder (what a recording cropped to the laser's reach would
+keep). ``noise_floor`` is the size no lossless coder can beat on this sensor noise: the entropy of
+its frame-to-frame difference halved per sample (two independent noise draws).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.scene import Scene, vase
+from lasersurf.simulators.simrig import ciclop
+from lasersurf.triangulation.triangulate import Cylinder, laser_mask
+
+REPEATS = 3
+PNG = cv2.IMWRITE_PNG_COMPRESSION
+STRATEGY = cv2.IMWRITE_PNG_STRATEGY
+CHOICES: dict[str, tuple[str, list[int]]] = {
+    "png level 0": (".png", [PNG, 0]),
+    "png level 1 (today)": (".png", [PNG, 1]),
+    "png level 3": (".png", [PNG, 3]),
+    "png level 6": (".png", [PNG, 6]),
+    "png level 1 rle": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]),
+    "png level 1 huffman": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]),
+    "png level 1 huffman paeth": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+                                           cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH]),
+    "webp lossless": (".webp", [cv2.IMWRITE_WEBP_QUALITY, 101]),
+}
+
+
+def _best(fn: Callable[[], Any], repeats: int = REPEATS) -> tuple[float, Any]:
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, out
+
+
+def _entropy_bits(values: np.ndarray) -> float:
+    _, counts = np.unique(values, return_counts=True)
+    p = counts / counts.sum()
+    return float(-(p * np.log2(p)).sum())
+
+
+def main() -> dict:
+    sim = ciclop()
+    renderer = Renderer(Scene(object=vase()), sim)
+    rng = np.random.default_rng(0)
+    frames = [renderer.render(30.0, (), rng), renderer.render(30.0, {1}, rng), renderer.render(30.0, {2}, rng)]
+    reach = laser_mask(sim.rig, 1, Cylinder()) | laser_mask(sim.rig, 2, Cylinder())
+    x, y, w, h = cv2.boundingRect(reach.view(np.uint8))
+    raw = frames[0].nbytes
+    load = os.getloadavg()[0]
+    copy, _ = _best(lambda: [f.copy() for f in frames], 10)
+    copy /= len(frames)
+    again = renderer.render(30.0, (), np.random.default_rng(1))
+    noise = _entropy_bits(frames[0].astype(np.int16) - again.astype(np.int16)) - 0.5  # one draw: -1/2 bit
+    figures: dict[str, Any] = {"load": load, "raw_mb": raw / 1e6, "copy_s": copy, "crop_box": [x, y, w, h],
+                               "crop_fraction": w * h / reach.size, "noise_floor_fraction": noise / 8, "choices": {}}
+    print(f"load {load:.1f}; frame {frames[0].shape} {raw / 1e6:.2f} MB, copy {copy * 1e3:.2f} ms; crop box "
+          f"{w}x{h} ({w * h / reach.size:.0%} of the frame); noise floor ~{noise / 8:.2f} of raw")
+    for name, (ext, params) in CHOICES.items():
+        for crop in (False, True):
+            images = [f[y:y + h, x:x + w] if crop else f for f in frames]
+            enc, bufs = _best(lambda: [cv2.imencode(ext, im, params)[1] for im in images])
+            dec, out = _best(lambda: [cv2.imdecode(b, cv2.IMREAD_UNCHANGED) for b in bufs])
+            if not all(np.array_equal(a, b) for a, b in zip(images, out)):
+                raise AssertionError(f"{name}: not lossless")
+            size = sum(b.nbytes for b in bufs) / len(frames)
+            key = f"{name}{' crop' if crop else ''}"
+            figures["choices"][key] = {"mb": size / 1e6, "fraction_of_raw": size / raw, "encode_s": enc / len(frames),
+                                       "decode_s": dec / len(frames), "decode_ratio": dec / len(frames) / copy}
+            print(f"  {key:32s} {size / 1e6:5.2f} MB ({size / raw:.2f} raw)  encode {enc / len(frames) * 1e3:6.1f} ms"
+                  f"  decode {dec / len(frames) * 1e3:5.1f} ms ({dec / len(frames) / copy:4.0f}x copy)")
+    data = cv2.imencode(".png", frames[1], [PNG, 1])[1].tobytes()
+    figures["hash_s"] = {}
+    for algo in ("sha256", "blake2b", "sha1"):
+        t, _ = _best(lambda: hashlib.new(algo, data).hexdigest(), 10)
+        figures["hash_s"][algo] = t
+        print(f"  hash {algo:8s} {t * 1e3:5.2f} ms for {len(data) / 1e6:.2f} MB ({t / copy:.1f}x copy)")
+    return figures
+
+
+if __name__ == "__main__":
+    main()
