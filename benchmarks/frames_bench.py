@@ -2,8 +2,9 @@
 
 Run: ``.venv/bin/python -m benchmarks frames_bench``. Three 960 x 1280 frames of the demo's
 simulated Ciclop (laser off, laser 1, laser 2 at 30 deg; sensor noise as in ``make demo``), each
-choice round-tripped (the decoded pixels must equal the frame: lossless) and timed, best of
-``REPEATS``; baseline in the same run: a copy of the frame. ``crop`` is the bounding box of both
+choice round-tripped (the decoded pixels must equal the frame: lossless) and timed in CPU
+seconds of this thread (OpenCV's PNG and WebP coders are single-threaded; CPU time is steadier than
+wall time on a shared machine), best of ``REPEATS``; baseline in the same run: a copy of the frame. ``crop`` is the bounding box of both
 lasers' footprints in the crop cylinder (what a recording cropped to the laser's reach would
 keep). ``noise_floor`` is the size no lossless coder can beat on this sensor noise: the entropy of
 its frame-to-frame difference halved per sample (two independent noise draws).
@@ -25,7 +26,7 @@ from lasersurf.simulators.scene import Scene, vase
 from lasersurf.simulators.simrig import ciclop
 from lasersurf.triangulation.triangulate import Cylinder, laser_mask
 
-REPEATS = 3
+REPEATS = 5
 PNG = cv2.IMWRITE_PNG_COMPRESSION
 STRATEGY = cv2.IMWRITE_PNG_STRATEGY
 CHOICES: dict[str, tuple[str, list[int]]] = {
@@ -33,7 +34,7 @@ CHOICES: dict[str, tuple[str, list[int]]] = {
     "png level 1 (today)": (".png", [PNG, 1]),
     "png level 3": (".png", [PNG, 3]),
     "png level 6": (".png", [PNG, 6]),
-    "png level 1 rle": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]),
+    "png level 1 rle (chosen)": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]),
     "png level 1 huffman": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]),
     "png level 1 huffman paeth": (".png", [PNG, 1, STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
                                            cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH]),
@@ -42,11 +43,12 @@ CHOICES: dict[str, tuple[str, list[int]]] = {
 
 
 def _best(fn: Callable[[], Any], repeats: int = REPEATS) -> tuple[float, Any]:
+    """Least thread CPU time of ``repeats`` calls, and the result."""
     best, out = float("inf"), None
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.thread_time()
         out = fn()
-        best = min(best, time.perf_counter() - start)
+        best = min(best, time.thread_time() - start)
     return best, out
 
 
