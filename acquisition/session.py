@@ -26,7 +26,9 @@ import logging
 import os
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path, PurePosixPath
 from types import MappingProxyType
@@ -63,6 +65,11 @@ JOURNAL = "session.jsonl"
 FRAMES = "frames"
 TMP_SUFFIX = ".tmp"
 PNG_COMPRESSION = 1  # zlib level: fast; PNG stays lossless at any level
+# zlib's run-length strategy: on the demo's noisy 960 x 1280 frames 17 % smaller than the default
+# strategy and ~15 % less CPU to encode and to decode; on noiseless frames smaller still (0.06 against
+# 0.09 MB), where Huffman-only (as small on noise) is 5x larger (benchmarks/frames_bench.py)
+PNG_STRATEGY = cv2.IMWRITE_PNG_STRATEGY_RLE
+LOAD_THREADS = 2  # frames read, hash-checked and decoded ahead of the consumer (both release the GIL)
 NOTHING_RECORDED = ("{directory}: no scan was recorded here (it stopped before its start document); start the scan "
                     "again: a new scan takes this folder over")
 
@@ -96,11 +103,12 @@ def encode_frame(image: np.ndarray, *, compression: int = PNG_COMPRESSION) -> tu
     image : (H, W, 3) uint8
         BGR frame.
     compression : int
-        zlib level 0..9 (speed against size; the pixels are the same).
+        zlib level 0..9 (speed against size; the pixels are the same), with :data:`PNG_STRATEGY`.
     """
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise RecorderError(f"frame: expected an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression),
+                                           cv2.IMWRITE_PNG_STRATEGY, PNG_STRATEGY])
     if not ok:
         raise RecorderError(f"frame: cv2.imencode could not encode a {image.shape} image as PNG")
     data = buf.tobytes()
@@ -446,11 +454,24 @@ class SessionReader:
         for event in self.events:
             self.load(event)
 
-    def documents(self) -> Iterator[Document]:
-        """The session as a live scan emitted it: start, events with frames, stop (if any)."""
+    def documents(self, *, threads: int = LOAD_THREADS) -> Iterator[Document]:
+        """The session as a live scan emitted it: start, events with frames, stop (if any).
+
+        ``threads`` threads load the next frames (:meth:`load`) while the consumer handles the
+        current one; they come in order, and a frame that fails to load raises where it is.
+        """
         yield self.start
-        for event in self.events:
-            yield self.load(event)
+        pool = ThreadPoolExecutor(max(threads, 1), thread_name_prefix="frame-load")
+        ahead: deque[Future[Event]] = deque()
+        try:
+            for event in self.events:
+                ahead.append(pool.submit(self.load, event))
+                if len(ahead) > 2 * threads:
+                    yield ahead.popleft().result()
+            while ahead:
+                yield ahead.popleft().result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
         if self.stop is not None:
             yield self.stop
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -158,6 +159,31 @@ def test_bad_hash_is_named(tmp_path: Path) -> None:
         reader.verify()
     with pytest.raises(FrameHashError):
         list(reader.documents())
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_frames_loaded_ahead_come_in_order_and_a_bad_one_raises_in_its_place(tmp_path: Path, threads: int) -> None:
+    docs = _documents(steps=4)
+    _record(tmp_path / "s", docs)
+    bad = 6  # the sixth event: step 2, laser 1
+    other, _ = encode_frame(np.zeros((6, 8, 3), np.uint8))
+    (tmp_path / "s" / docs[bad].frame).write_bytes(other)
+    seen = []
+    with pytest.raises(FrameHashError, match=f"event {bad} "):
+        for doc in SessionReader(tmp_path / "s").documents(threads=threads):
+            seen.append(doc)
+    assert [d.seq for d in seen[1:]] == list(range(1, bad))
+    for got, want in zip(seen[1:], docs[1:bad]):
+        assert got.png == want.png and np.array_equal(got.image, want.image)
+
+
+def test_a_replay_stopped_early_leaves_no_loading_thread(tmp_path: Path) -> None:
+    docs = _documents(steps=4)
+    _record(tmp_path / "s", docs)
+    stream = SessionReader(tmp_path / "s").documents(threads=2)
+    next(stream), next(stream)
+    stream.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("frame-load")]
 
 
 @pytest.mark.parametrize("name", ["../outside.png", "frames/../../outside.png", "/tmp/outside.png",
