@@ -11,7 +11,6 @@ from lasersurf.commands.options import add_output_options
 from lasersurf.fitting import FitOptions
 from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
 from lasersurf.output_folder import claim_output_folder
-from lasersurf.scanning import POISSON_FILE, write_grid_poisson
 
 EPILOG = """examples:
   lasersurf fit builtin:sphere -o out/sphere --threshold 0.05
@@ -78,6 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.scanning import POISSON_FILE, write_grid_poisson  # late: open3d (Poisson meshing)
+
     claim_output_folder(args.output, overwrite=args.overwrite, inputs=[args.input])
     args.output.mkdir(parents=True, exist_ok=True)  # an unusable output folder fails before any work
     grid = load_input(args.input)
