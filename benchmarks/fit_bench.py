@@ -30,7 +30,7 @@ from lasersurf.fitting import Grid, fit
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.synthetic import vase
 
-BUNNY = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "stanford-bunny-range" / "bun000.ply"
+BUNNY = Path(__file__).resolve().parents[1] / "tests" / "data" / "stanford-bunny-range" / "bun000.ply"
 
 
 def measure(grid: Grid, threshold: float, *, repeat: int = 3) -> dict:

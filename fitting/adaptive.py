@@ -257,23 +257,25 @@ def measure_distances(
     surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, *,
     scale: float, pool: ThreadPoolExecutor | None = None, workers: int = 1,
 ) -> Closest:
-    """:func:`~lasersurf.fitting.closest.surface_distance`, shared out over threads when worth it.
+    """:func:`~lasersurf.fitting.closest.surface_distance`, in pieces shared out over threads when
+    worth it.
 
-    Each thread works on its own pieces of samples (those of whole patches, each sample's own)
-    with numpy, which releases the GIL; the result does not depend on the number of threads.
+    From :data:`PARALLEL_SAMPLES` samples on, the samples go in pieces of whole patches (each
+    sample's own) of about :data:`PIECE_SAMPLES`, which bounds the memory; each thread works on
+    its own pieces with numpy, which releases the GIL. The result does not depend on the number
+    of threads or pieces.
     """
     n = len(rows)
-    if pool is None or workers < 2 or n < PARALLEL_SAMPLES:
+    if n < PARALLEL_SAMPLES:
         return surface_distance(surface, points, rows, cols, scale=scale)
     _ = surface.owner, surface.net_frames  # computed once, before the threads read them
-    # pieces of whole patches (each sample's own), about PIECE_SAMPLES each, for memory
     own = surface.owner[own_cells(surface, rows, cols)]
     order = np.argsort(own, kind="stable")
     ranked = own[order]
     pieces = max(workers, -(-n // PIECE_SAMPLES))
     cuts = np.linspace(0, n, pieces + 1).astype(np.int64)[1:-1]
     bounds = np.unique(np.r_[0, np.searchsorted(ranked, ranked[cuts], side="left"), n])
-    parts = list(pool.map(
+    parts = list((map if pool is None or workers < 2 else pool.map)(
         lambda k: surface_distance(
             surface, points[order[bounds[k]:bounds[k + 1]]], rows[order[bounds[k]:bounds[k + 1]]],
             cols[order[bounds[k]:bounds[k + 1]]], scale=scale,
