@@ -9,6 +9,8 @@ Run: ``.venv/bin/python -m benchmarks fit_bench`` (geomdl comparison when geomdl
   ratio is of the best times (issue 10: not slower than before).
 - The 1000 x 1000 vase at 0.05 in a fresh process: wall time and peak RSS of the whole process
   (issue 14: <= 3 s and <= 1 GB on 2 cores).
+
+``main()`` returns these figures for ``benchmarks/results.json``.
 """
 
 from __future__ import annotations
@@ -77,11 +79,11 @@ def geomdl_fit(grid: Grid, control: tuple[int, int]) -> dict:
     return {"seconds": seconds, "control_points": control[0] * control[1], "max_parametric_error": float(error.max())}
 
 
-def compare_with_geomdl(grid: Grid, threshold: float) -> None:
+def compare_with_geomdl(grid: Grid, threshold: float) -> dict | None:
     """Ours at ``threshold`` against geomdl with the fewest control points reaching our max error."""
     if importlib.util.find_spec("geomdl") is None:
         print("geomdl not installed: no comparison (pip install geomdl, or make bench)")
-        return
+        return None
     ours = measure(grid, threshold)
     print(
         f"lasersurf, threshold {threshold}: {ours['seconds']:.4f} s, {ours['patches']} patches, "
@@ -97,11 +99,18 @@ def compare_with_geomdl(grid: Grid, threshold: float) -> None:
         )
         if theirs["max_parametric_error"] <= ours["max_parametric_error"]:
             print(f"speed-up at equal or lower max error: {theirs['seconds'] / ours['seconds']:.0f}x")
-            return
+            return {
+                "seconds": ours["seconds"], "control_points": ours["control_points"],
+                "max_parametric_error": ours["max_parametric_error"], "geomdl_seconds": theirs["seconds"],
+                "geomdl_control_points": theirs["control_points"],
+                "geomdl_max_parametric_error": theirs["max_parametric_error"],
+                "speedup": theirs["seconds"] / ours["seconds"],
+            }
     print("geomdl did not reach our max error on this ladder")
+    return None
 
 
-def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *, repeat: int = 3) -> None:
+def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *, repeat: int = 3) -> dict:
     """Best and worst of ``repeat`` alternating fits of today's package and the baseline's."""
     grid = vase(rows=rows, cols=cols)
     old_grid = base.synthetic.vase(rows=rows, cols=cols)
@@ -121,6 +130,10 @@ def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *
         f"{min(old):.3f}-{max(old):.3f} s, ratio of the best {min(new) / min(old):.2f} "
         f"(load {os.getloadavg()[0]:.1f}; today {final['patches']} patches, exact max {final['max_error']:.4g})"
     )
+    return {
+        "seconds": [min(new), max(new)], "before_issue_10_seconds": [min(old), max(old)],
+        "ratio": min(new) / min(old), "patches": final["patches"], "max_error": final["max_error"],
+    }
 
 
 _ONE_FIT = """
@@ -137,7 +150,7 @@ print(seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, final["patche
 """
 
 
-def fresh_process(rows: int, cols: int, threshold: float) -> None:
+def fresh_process(rows: int, cols: int, threshold: float) -> dict:
     """One fit in a new interpreter: its wall time and the process's peak RSS (imports included)."""
     out = subprocess.run(
         [sys.executable, "-c", _ONE_FIT.format(rows=rows, cols=cols, threshold=threshold)],
@@ -149,16 +162,18 @@ def fresh_process(rows: int, cols: int, threshold: float) -> None:
         f"{int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; {patches} patches, exact max "
         f"{float(max_error):.4g}, {not_converged} not converged, {unaccepted} unaccepted)"
     )
+    return {"seconds": float(seconds), "peak_rss_gb": int(rss_kb) / 2**20, "patches": int(patches),
+            "max_error": float(max_error), "not_converged": int(not_converged)}
 
 
-def main() -> None:
+def main() -> dict:
+    figures: dict = {}
     with tempfile.TemporaryDirectory() as folder:
         base = baseline.load(Path(folder))
         if base is not None:
             for rows, cols in ((69, 120), (400, 512)):
-                against_baseline(rows, cols, 0.05, base)
-    for _ in range(2):
-        fresh_process(1000, 1000, 0.05)
+                figures[f"vase_{rows}x{cols}_against_before_issue_10"] = against_baseline(rows, cols, 0.05, base)
+    figures["vase_1000x1000_fresh_process"] = [fresh_process(1000, 1000, 0.05) for _ in range(2)]
     cases = [
         ("69 x 120 vase (paper's Victor Hugo size)", vase(rows=69, cols=120), 0.05),
         ("400 x 512 vase", vase(rows=400, cols=512), 0.05),
@@ -172,7 +187,9 @@ def main() -> None:
         print(
             f"{name:42s} {threshold:9.4g} {m['seconds']:8.3f} {m['peak_mb']:8.1f} {m['patches']:8d} {m['max_error']:10.4g}"
         )
-    compare_with_geomdl(vase(rows=69, cols=120), 0.05)
+        figures[name] = {"threshold": threshold, **m}
+    figures["geomdl_69x120_vase"] = compare_with_geomdl(vase(rows=69, cols=120), 0.05)
+    return figures
 
 
 if __name__ == "__main__":
