@@ -7,7 +7,8 @@ document by its name. An in-memory ``Event`` carries its frame
 (``image``); on disk the frame is a PNG named by the event and checked by its SHA-256.
 
 On disk each document is one line ``{"name": "<kind>", "doc": {...}}`` of ``session.jsonl``
-(UTF-8, no NaN/Infinity, terminated by ``\\n``).
+(UTF-8, no NaN/Infinity, no key twice in an object, terminated by ``\\n``), within the limits of
+:mod:`lasersurf.acquisition.limits` (line length, nesting, characters of a number).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 from importlib import metadata
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
@@ -22,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from lasersurf.acquisition.errors import AcquisitionError
+from lasersurf.acquisition.limits import MAX_JSON_DEPTH, MAX_LINE_BYTES, MAX_NUMBER_CHARS
 from lasersurf.loader import check_fields, limits, load
 
 FORMAT_VERSION = 1
@@ -274,11 +277,84 @@ def from_dict(kind: str, data: Mapping[str, Any], *, where: str = "<document>") 
     return load(cls, data, source=where, section=kind, error=SessionFormatError, skip=_IN_MEMORY)
 
 
+class _Refused(Exception):
+    """Internal: a JSON value beyond the format's limits (raised from the parser's hooks)."""
+
+    def __init__(self, message: str, text: str = "") -> None:
+        super().__init__(message)
+        self.text = text
+
+
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_OPEN, _CLOSE = np.frombuffer(b"[{", np.uint8), np.frombuffer(b"]}", np.uint8)
+
+
+def json_depth(line: bytes) -> int:
+    """Deepest nesting of arrays and objects in a JSON text (brackets inside strings ignored)."""
+    bare = np.frombuffer(_STRING.sub(b'""', line), np.uint8)
+    steps = np.isin(bare, _OPEN).astype(np.int32) - np.isin(bare, _CLOSE)
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _number(text: str) -> str:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise _Refused(f"a number of {len(text)} characters; the limit is {MAX_NUMBER_CHARS}", text)
+    return text
+
+
+def _parse_int(text: str) -> int:
+    return int(_number(text))
+
+
+def _parse_float(text: str) -> float:
+    value = float(_number(text))
+    if not math.isfinite(value):
+        raise _Refused(f"{text} is out of range (the format has finite numbers only)", text)
+    return value
+
+
+def _parse_constant(text: str) -> None:
+    raise _Refused(f"{text} is not allowed (the format has no NaN or infinities)", text)
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _Refused(f"key {key!r} appears twice in one object")
+            seen.add(key)
+    return out
+
+
+def _field_of(line: bytes, text: str) -> str:
+    """The key whose value is the JSON text ``text`` in ``line`` (for messages)."""
+    found = re.search(rb'"((?:[^"\\]|\\.){1,64})"\s*:\s*' + re.escape(text[:60].encode()), line)
+    return f"field {found.group(1).decode(errors='replace')!r}" if found else "an array item"
+
+
 def from_line(line: bytes, *, where: str = "<line>") -> Document:
-    """Parse one JSON line of ``session.jsonl``."""
+    """Parse one JSON line of ``session.jsonl``, within the limits of :mod:`.limits`.
+
+    Raises
+    ------
+    SessionFormatError
+        Not JSON, longer or deeper than the limits, a number too long or not finite, a key twice
+        in one object, or not a document.
+    """
+    if len(line) > MAX_LINE_BYTES:
+        raise SessionFormatError(f"{where}: a line of {len(line)} bytes; the limit is {MAX_LINE_BYTES} bytes")
+    depth = json_depth(line)
+    if depth > MAX_JSON_DEPTH:
+        raise SessionFormatError(f"{where}: arrays and objects nested {depth} deep; the limit is {MAX_JSON_DEPTH}")
     try:
-        obj = json.loads(line)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        obj = json.loads(line, parse_int=_parse_int, parse_float=_parse_float, parse_constant=_parse_constant,
+                         object_pairs_hook=_unique_keys)
+    except _Refused as exc:
+        what = f"{_field_of(line, exc.text)}: " if exc.text else ""
+        raise SessionFormatError(f"{where}: {what}{exc}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
         raise SessionFormatError(f"{where}: not a JSON document line ({exc})") from None
     if not isinstance(obj, dict) or set(obj) != {"name", "doc"}:
         raise SessionFormatError(f"{where}: expected an object with keys 'name' and 'doc', got {line[:80]!r}")

@@ -30,6 +30,7 @@ from lasersurf.loader import check_fields, limits, load
 
 DEFAULT_STEPS = 200
 MAX_STEPS = STEPS_PER_REV  # the board's motor steps per revolution: no finer step exists
+MIN_STEP_DEG = 360.0 / MAX_STEPS  # one motor step: a plan has at most MAX_STEPS steps
 MAX_SETTLE_S = 60.0
 MAX_DISCARD = 100
 MAX_EXPOSURE_S = 10.0
@@ -50,7 +51,8 @@ class ScanPlan:
         Steps in a full turn, 1..3200 (the step angle is 360 / steps). Default 200 when
         ``step_deg`` is not given either.
     step_deg : float, optional
-        Step angle, degrees, in (0, 360]; give this or ``steps_per_revolution``, not both.
+        Step angle, degrees, in [360 / 3200, 360] (no finer than a motor step, so a plan has at
+        most 3200 steps); give this or ``steps_per_revolution``, not both.
     start_deg, end_deg : float
         Angles of the scan, degrees; steps cover ``[start_deg, end_deg)``,
         ``0 < end_deg - start_deg <= 360``, both within -360..720.
@@ -68,7 +70,7 @@ class ScanPlan:
     """
 
     steps_per_revolution: int | None = field(default=None, metadata=limits(1, MAX_STEPS))
-    step_deg: float | None = field(default=None, metadata=limits(0, 360, lo_open=True))
+    step_deg: float | None = field(default=None, metadata=limits(MIN_STEP_DEG, 360))
     start_deg: float = field(default=0.0, metadata=limits(-360, 720))
     end_deg: float = field(default=360.0, metadata=limits(-360, 720))
     lasers: tuple[int, ...] = field(default=(1, 2), metadata=limits(min(LASERS), max(LASERS), distinct=True))

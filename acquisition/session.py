@@ -14,16 +14,23 @@ recorded: a new recorder takes the directory over) or complete lines whose frame
 most one torn last line and stray temporary files, both of which the reader ignores (and a
 recorder continuing the session cleans).
 
-The reader refuses what cannot be trusted, naming it: a malformed line other than a torn last
-one, an event whose frame is missing or whose SHA-256 differs, a frame name that leaves the
-session directory.
+The reader refuses what cannot be trusted, naming it: a journal or frame that is not a regular
+file (a symlink, FIFO or device) or larger than its limit, a malformed line other than a torn
+last one, a line beyond the limits of :mod:`lasersurf.acquisition.limits` (length, nesting,
+numbers, NaN), a format version it does not know, an event whose frame is missing or whose
+SHA-256 differs, a (step, laser) captured twice, an event whose frame name is not the one its
+step and laser give or whose table angle is not where it was sent, a frame name that leaves the session directory, a frame whose PNG
+header gives another pixel size than the recorded camera (checked before it is decoded).
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
+import stat
+import struct
 import time
 import uuid
 from collections import deque
@@ -57,6 +64,13 @@ from lasersurf.acquisition.documents import (
     software_version,
     to_line,
 )
+from lasersurf.acquisition.limits import (
+    MAX_FRAME_PIXELS,
+    MAX_FRAME_SIDE,
+    MAX_JOURNAL_BYTES,
+    MAX_LINE_BYTES,
+    max_png_bytes,
+)
 from lasersurf.acquisition.plan import PlanError, ScanPlan
 
 log = logging.getLogger(__name__)
@@ -70,6 +84,7 @@ PNG_COMPRESSION = 1  # zlib level: fast; PNG stays lossless at any level
 # 0.09 MB), where Huffman-only (as small on noise) is 5x larger (benchmarks/frames_bench.py)
 PNG_STRATEGY = cv2.IMWRITE_PNG_STRATEGY_RLE
 LOAD_THREADS = 2  # frames read, hash-checked and decoded ahead of the consumer (both release the GIL)
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 NOTHING_RECORDED = ("{directory}: no scan was recorded here (it stopped before its start document); start the scan "
                     "again: a new scan takes this folder over")
 
@@ -154,6 +169,60 @@ def unstarted(directory: Path) -> bool:
         else:
             return False
     return True
+
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def read_regular(path: Path, *, limit: int, what: str) -> bytes:
+    """The bytes of ``path`` if it is a regular file (not a symlink, FIFO, device) of at most ``limit`` bytes.
+
+    Raises
+    ------
+    FileNotFoundError
+        There is no such file.
+    SessionFormatError
+        A symlink, a file of another kind, or one larger than ``limit``; ``what`` names it.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise SessionFormatError(f"{what}: a symlink; expected the regular file the recorder wrote") from None
+        if exc.errno == errno.ENOENT:
+            raise
+        raise SessionFormatError(f"{what}: cannot be read: {exc.strerror}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = next((name for test, name in _KINDS if test(info.st_mode)), "not a regular file")
+            raise SessionFormatError(f"{what}: {kind}; expected the regular file the recorder wrote")
+        if info.st_size > limit:
+            raise SessionFormatError(f"{what}: {info.st_size} bytes; the limit is {limit} bytes")
+        chunks, total = [], 0
+        while total <= limit:
+            chunk = os.read(fd, min(limit + 1 - total, 1 << 24))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+        if total > limit:  # grew while read
+            raise SessionFormatError(f"{what}: more than {limit} bytes; the limit is {limit} bytes")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def png_size(data: bytes, *, what: str) -> tuple[int, int]:
+    """(width, height) of an 8-bit RGB PNG from its header, before anything is decoded."""
+    if len(data) < 26 or data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR":
+        raise SessionFormatError(f"{what}: not a PNG file (no PNG signature and IHDR header)")
+    width, height = struct.unpack(">II", data[16:24])
+    if (data[24], data[25]) != (8, 2):
+        raise SessionFormatError(f"{what}: PNG of bit depth {data[24]}, colour type {data[25]}; expected an 8-bit "
+                                 "RGB frame (bit depth 8, colour type 2)")
+    return width, height
 
 
 def _fsync_dir(path: Path) -> None:
@@ -321,6 +390,10 @@ class SessionReader:
     ----------
     start : Start
     plan : ScanPlan
+    frame_size : (int, int) or None
+        (width, height) of the frames, pixels, as the start document's camera records it (a
+        camera turned by 90 degrees delivers height x width); None when it records none. Every
+        frame of a session has the same size, within :mod:`lasersurf.acquisition.limits`.
     events : tuple of Event
         The session's events in sequence order, without frames; events superseded by a resume
         are left out.
@@ -334,21 +407,27 @@ class SessionReader:
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         self.journal = self.directory / JOURNAL
+        self._size_seen: tuple[int, int] | None = None
         try:
-            data = self.journal.read_bytes()
+            data = read_regular(self.journal, limit=MAX_JOURNAL_BYTES, what=str(self.journal))
         except FileNotFoundError:
             if unstarted(self.directory):
                 raise SessionError(NOTHING_RECORDED.format(directory=self.directory)) from None
             raise SessionError(f"{self.directory}: not a session (no {JOURNAL})") from None
         lines = data.split(b"\n")
         tail = lines.pop()  # b"" when the file ends with a newline
+        if len(tail) > MAX_LINE_BYTES:
+            raise SessionFormatError(f"{self.journal}:{len(lines) + 1}: a last line of {len(tail)} bytes without "
+                                     f"its end; the limit of a line is {MAX_LINE_BYTES} bytes")
         self.torn_bytes = len(tail)
         if tail:
             log.warning("%s: dropped a torn last line (%d bytes, the recording was interrupted)",
                         self.journal, len(tail))
         start: Start | None = None
         plan: ScanPlan | None = None
+        half_step = 0.0
         kept: list[Event] = []
+        captured: set[tuple[int, int]] = set()
         resumes: list[Resume] = []
         stop: Stop | None = None
         for number, line in enumerate(lines, 1):
@@ -360,11 +439,16 @@ class SessionReader:
                 if doc.format_version > FORMAT_VERSION:
                     raise SessionFormatError(f"{where}: session format version {doc.format_version} is newer "
                                              f"than this reader's {FORMAT_VERSION}; upgrade lasersurf")
+                if doc.format_version < 1:
+                    raise SessionFormatError(f"{where}: start field 'format_version': expected 1..{FORMAT_VERSION}, "
+                                             f"got {doc.format_version}")
                 start = doc
                 try:
                     plan = ScanPlan.from_dict(doc.plan)
                 except PlanError as exc:
                     raise SessionFormatError(f"{where}: start plan: {exc}") from None
+                self.frame_size = _recorded_size(doc.camera, where=where)
+                half_step = 180.0 / _recorded_steps_per_rev(doc.board, where=where)
                 continue
             assert plan is not None
             if isinstance(doc, Start):
@@ -377,13 +461,27 @@ class SessionReader:
                 if not 0 <= doc.step < plan.step_count or doc.laser not in plan.captures:
                     raise SessionFormatError(f"{where}: event step {doc.step} laser {doc.laser}: expected a step "
                                              f"0..{plan.step_count - 1} and a capture of {list(plan.captures)}")
+                if (doc.step, doc.laser) in captured:
+                    raise SessionFormatError(f"{where}: event {doc.seq}: step {doc.step} laser {doc.laser} is "
+                                             "captured twice (expected one capture per step and laser)")
                 path = safe_path(self.directory, doc.frame, where=where)
-                if not path.is_file():
+                _check_event(doc, half_step, where=where)
+                try:
+                    info = path.lstat()
+                except FileNotFoundError:
                     raise MissingFrameError(f"{where}: event {doc.seq} (step {doc.step}, laser {doc.laser}): "
-                                            f"frame {doc.frame!r} is missing from {self.directory}")
+                                            f"frame {doc.frame!r} is missing from {self.directory}") from None
+                if not stat.S_ISREG(info.st_mode):
+                    raise SessionFormatError(f"{where}: frame {doc.frame!r} is not a regular file (a symlink or "
+                                             "special file); expected the PNG file the recorder wrote")
+                captured.add((doc.step, doc.laser))
                 kept.append(doc)
             elif isinstance(doc, Resume):
+                if not 0 <= doc.from_step < plan.step_count:
+                    raise SessionFormatError(f"{where}: resume field 'from_step': expected 0..{plan.step_count - 1}, "
+                                             f"got {doc.from_step}")
                 kept = [e for e in kept if e.step < doc.from_step]
+                captured = {(e.step, e.laser) for e in kept}
                 if doc.next_seq != len(kept) + 1:
                     raise SessionFormatError(f"{where}: resume next_seq: expected {len(kept) + 1}, got {doc.next_seq}")
                 resumes.append(doc)
@@ -394,6 +492,7 @@ class SessionReader:
                                              f"got {doc.events}")
                 stop = doc
         if start is None or plan is None:
+            self.frame_size = None
             if unstarted(self.directory):
                 raise SessionFormatError(NOTHING_RECORDED.format(directory=self.directory))
             raise SessionFormatError(f"{self.journal}: no complete start document")
@@ -434,18 +533,33 @@ class SessionReader:
         """
         where = f"{self.journal} event {event.seq} (step {event.step}, laser {event.laser})"
         path = safe_path(self.directory, event.frame, where=where)
+        what = f"{where}: frame {event.frame!r}"
+        width, height = self.frame_size or (MAX_FRAME_SIDE, MAX_FRAME_PIXELS // MAX_FRAME_SIDE)
         try:
-            data = path.read_bytes()
+            data = read_regular(path, limit=max_png_bytes(width, height), what=what)
         except FileNotFoundError:
             raise MissingFrameError(f"{where}: frame {event.frame!r} is missing from {self.directory}") from None
         digest = hashlib.sha256(data).hexdigest()
         if digest != event.sha256:
             raise FrameHashError(f"{where}: frame {event.frame!r} has sha256 {digest}, the event recorded "
                                  f"{event.sha256} (file corrupt or replaced)")
+        size = png_size(data, what=what)
+        recorded = self.frame_size
+        if recorded is not None and size not in (recorded, recorded[::-1]):  # a camera turned by 90 deg swaps them
+            raise SessionFormatError(f"{what}: {size[0]} x {size[1]} pixels; the start document's camera records "
+                                     f"{recorded[0]} x {recorded[1]}")
+        if self._size_seen is not None and size != self._size_seen:
+            raise SessionFormatError(f"{what}: {size[0]} x {size[1]} pixels; the session's other frames have "
+                                     f"{self._size_seen[0]} x {self._size_seen[1]}")
+        _check_frame_size(size, what=what)
+        self._size_seen = size
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             got = "undecodable bytes" if image is None else f"{image.shape} {image.dtype}"
             raise SessionFormatError(f"{where}: frame {event.frame!r}: expected a 3-channel 8-bit PNG, got {got}")
+        if image.shape[:2] != (size[1], size[0]):
+            raise SessionFormatError(f"{what}: decodes to {image.shape[1]} x {image.shape[0]} pixels, its header says "
+                                     f"{size[0]} x {size[1]}")
         image.setflags(write=False)
         return replace(event, image=image, png=data)
 
@@ -474,6 +588,47 @@ class SessionReader:
             pool.shutdown(wait=True, cancel_futures=True)
         if self.stop is not None:
             yield self.stop
+
+
+def _check_frame_size(size: tuple[int, int], *, what: str) -> None:
+    width, height = size
+    if not (1 <= width <= MAX_FRAME_SIDE and 1 <= height <= MAX_FRAME_SIDE) or width * height > MAX_FRAME_PIXELS:
+        raise SessionFormatError(f"{what}: {width} x {height} pixels; the limits are {MAX_FRAME_SIDE} pixels a side "
+                                 f"and {MAX_FRAME_PIXELS} pixels in all")
+
+
+def _recorded_size(camera: dict, *, where: str) -> tuple[int, int] | None:
+    """(width, height) the start document's camera records, checked against the limits; None if not recorded."""
+    width, height = camera.get("width"), camera.get("height")
+    if width is None and height is None:
+        return None
+    for key, value in (("width", width), ("height", height)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_FRAME_SIDE:
+            raise SessionFormatError(f"{where}: start camera field {key!r}: expected an integer 1..{MAX_FRAME_SIDE} "
+                                     f"(pixels), got {value!r}")
+    assert isinstance(width, int) and isinstance(height, int)  # checked above (for mypy)
+    _check_frame_size((width, height), what=f"{where}: start camera")
+    return width, height
+
+
+def _recorded_steps_per_rev(board: dict, *, where: str) -> int:
+    steps = board.get("steps_per_rev", STEPS_PER_REV)
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 1_000_000:
+        raise SessionFormatError(f"{where}: start board field 'steps_per_rev': expected an integer 1..1000000, "
+                                 f"got {steps!r}")
+    return steps
+
+
+def _check_event(event: Event, half_step: float, *, where: str) -> None:
+    """An event's frame name is the one the recorder gives its step and laser; the table stood
+    where it was sent (held calibration views send every step to 0, so the plan is not asked)."""
+    if event.frame != frame_name(event.step, event.laser):
+        raise SessionFormatError(f"{where}: event field 'frame': expected {frame_name(event.step, event.laser)!r} "
+                                 f"for step {event.step} laser {event.laser}, got {event.frame!r}")
+    if not abs(event.angle_deg - event.commanded_deg) <= half_step + 1e-9:
+        raise SessionFormatError(f"{where}: event field 'angle_deg': expected within half a motor step "
+                                 f"({half_step:g} deg) of commanded_deg {event.commanded_deg!r}, "
+                                 f"got {event.angle_deg!r}")
 
 
 def replay(session: str | Path | SessionReader, consumers: Iterable[Consumer]) -> Stop | None:

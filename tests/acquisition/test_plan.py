@@ -59,8 +59,13 @@ def test_background_only_plan_has_one_capture_per_step() -> None:
     ({"steps_per_revolution": 0}, "steps_per_revolution", "[1, 3200]"),
     ({"steps_per_revolution": 3201}, "steps_per_revolution", "[1, 3200]"),
     ({"steps_per_revolution": 2.5}, "steps_per_revolution", "an integer in [1, 3200]"),
-    ({"step_deg": 0.0}, "step_deg", "(0, 360]"),
-    ({"step_deg": float("nan")}, "step_deg", "(0, 360]"),
+    ({"step_deg": 0.0}, "step_deg", "[0.1125, 360]"),
+    ({"step_deg": float("nan")}, "step_deg", "[0.1125, 360]"),
+    # issue 13: 5e-324 raised OverflowError in step_count, 1e-300 was accepted and 0.001 planned
+    # 360 000 steps (hours of scanning): a step is at least one of the motor's 3200 a turn
+    ({"step_deg": 5e-324}, "step_deg", "expected a number in [0.1125, 360], got 5e-324"),
+    ({"step_deg": 1e-300}, "step_deg", "[0.1125, 360]"),
+    ({"step_deg": 0.001}, "step_deg", "[0.1125, 360]"),
     ({"steps_per_revolution": 100, "step_deg": 3.6}, "step_deg", "only one"),
     ({"start_deg": 90.0, "end_deg": 90.0}, "end_deg", "(90, 450]"),
     ({"end_deg": 400.0}, "end_deg", "(0, 360]"),
