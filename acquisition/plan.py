@@ -18,7 +18,6 @@ Step ``i`` is at ``start_deg + i * step_deg`` degrees; the steps stop before ``e
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any
 from lasersurf.acquisition.board import LASERS, STEPS_PER_REV
 from lasersurf.acquisition.errors import AcquisitionError
 from lasersurf.loader import check_fields, limits, load
+from lasersurf.toml_files import read_toml
 
 DEFAULT_STEPS = 200
 MAX_STEPS = STEPS_PER_REV  # the board's motor steps per revolution: no finer step exists
@@ -166,12 +166,7 @@ class ScanPlan:
             the whole document is the plan.
         """
         path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise PlanError(f"{path}: cannot read the plan file: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise PlanError(f"{path}: not valid TOML: {exc}") from None
+        doc = read_toml(path, error=PlanError, what="plan file")
         if table is not None:
             if table not in doc:
                 raise PlanError(f"{path}: expected a [{table}] table, got keys {sorted(doc)}")

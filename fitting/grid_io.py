@@ -26,8 +26,12 @@ Range-grid PLY (the Stanford 3D Scanning Repository's range images)
     of the Stanford files) marks a periodic grid. Angles and heights are not stored in PLY.
 
 Every malformed file raises :class:`~lasersurf.fitting.errors.GridFileError` naming the file and what was
-expected. Header counts are checked against the file's size (binary) or number of values (ASCII)
-before anything is allocated; then every range_grid list count must be 0 or 1, every index must
+expected. The limits of :mod:`lasersurf.fitting.limits` are enforced first: a regular file, header
+counts of at most 18 digits, at most 16 M samples, a file no larger than its header's counts allow
+(read only after that check), npz members no larger than a grid of that size, coordinates within
+1e12 and samples spanning a real extent. Header counts are checked against the file's size
+(binary) or number of values (ASCII) before anything is allocated; then every range_grid list
+count must be 0 or 1, every index must
 name an existing vertex, no vertex may sit in two grid cells, referenced vertices must be finite and
 the body must end exactly after the last entry. A binary body carries no redundancy, so a header
 that overstates the vertex count slightly can still parse into a consistent (wrong) grid; such a
@@ -37,7 +41,9 @@ lie is caught only when the shifted bytes break one of these rules, as they almo
 from __future__ import annotations
 
 import os
+import stat
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,13 +52,21 @@ import numpy as np
 from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.fitting.errors import GridError, GridFileError
 from lasersurf.fitting.grid import Grid
+from lasersurf.fitting.limits import (
+    MAX_ASCII_TOKEN,
+    MAX_ASCII_VALUE_BYTES,
+    MAX_COORDINATE,
+    MAX_COUNT_DIGITS,
+    MAX_DEFLATE_RATIO,
+    MAX_GRID_SAMPLES,
+    MAX_PLY_HEADER,
+    MAX_UNITS_CHARS,
+    MIN_EXTENT,
+    MIN_RELATIVE_EXTENT,
+)
 
 PathLike = str | os.PathLike[str]
 
-#: Largest header a PLY file may have, bytes.
-MAX_PLY_HEADER = 1 << 20
-#: Deflate cannot compress better than about 1032:1; a member claiming more is lying.
-MAX_DEFLATE_RATIO = 1100
 #: Marks a stream position where no list count fits (the stream ends first).
 NO_COUNT = -(1 << 62)
 
@@ -92,13 +106,17 @@ def read_grid(path: PathLike, *, units: str | None = None) -> Grid:
     if units is not None and (not isinstance(units, str) or not units):
         raise GridFileError(f"{path}: units must be a non-empty string, got {units!r}")
     try:
-        data = None if suffix == ".npz" else path.read_bytes()
+        info = path.stat()
     except OSError as exc:
         raise GridFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    if suffix == ".npz":
-        return _read_npz(path, units)
-    assert data is not None
-    return _read_ply(path, data, units)
+    if not stat.S_ISREG(info.st_mode):
+        raise GridFileError(f"{path}: not a regular file (a directory, FIFO or device); expected a grid file")
+    try:
+        if suffix == ".npz":
+            return _read_npz(path, units)
+        return _read_ply(path, info.st_size, units)
+    except OSError as exc:
+        raise GridFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
 
 
 def write_grid(grid: Grid, path: PathLike, *, ascii: bool = False) -> None:
@@ -134,14 +152,31 @@ def write_grid(grid: Grid, path: PathLike, *, ascii: bool = False) -> None:
 
 def _make_grid(path: Path, **kwargs) -> Grid:
     try:
-        return Grid(**kwargs)
+        grid = Grid(**kwargs)
     except (GridError, TypeError, ValueError) as exc:
         raise GridFileError(f"{path}: not a valid grid: {exc}") from exc
+    if len(grid.units) > MAX_UNITS_CHARS:
+        raise GridFileError(f"{path}: units: {len(grid.units)} characters; the limit is {MAX_UNITS_CHARS}")
+    pts = grid.points[grid.valid]
+    big = float(np.abs(pts).max())
+    if big > MAX_COORDINATE:
+        raise GridFileError(f"{path}: points: a coordinate of {big:.3g} {grid.units}; the limit is {MAX_COORDINATE:g}")
+    extent = grid.extent()
+    least = max(MIN_EXTENT, MIN_RELATIVE_EXTENT * big)
+    if not extent >= least:
+        raise GridFileError(
+            f"{path}: points: the samples span {extent:.3g} {grid.units} (bounding-box diagonal); the limit is at "
+            f"least {least:.3g} (max({MIN_EXTENT:g}, {MIN_RELATIVE_EXTENT:g} x the largest coordinate)): "
+            "nothing to fit"
+        )
+    return grid
 
 
 # -- npz ---------------------------------------------------------------------------------------
 
 NPZ_ARRAYS = ("points", "periodic", "units", "angles", "heights", "viewpoints")
+_NPZ_ITEMS = {"points": 3 * MAX_GRID_SAMPLES, "angles": MAX_GRID_SAMPLES, "heights": MAX_GRID_SAMPLES,
+              "viewpoints": 3 * MAX_GRID_SAMPLES}
 
 
 def _read_npz(path: Path, units: str | None) -> Grid:
@@ -212,7 +247,14 @@ def _read_npy_member(path: Path, archive: zipfile.ZipFile, info: zipfile.ZipInfo
                 raise GridFileError(f"{path}: member {name!r} has unsupported .npy version {version}")
             if dtype.hasobject:
                 raise GridFileError(f"{path}: member {name!r} holds Python objects; only plain arrays are read")
-            declared = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            items = int(np.prod(shape, dtype=object))
+            most = _NPZ_ITEMS.get(name[:-4], 1)
+            if items > most or (dtype.kind == "U" and dtype.itemsize > 4 * MAX_UNITS_CHARS):
+                raise GridFileError(
+                    f"{path}: member {name!r} declares shape {shape} {dtype}; the limit is {most} items "
+                    f"({MAX_GRID_SAMPLES} samples) of at most {MAX_UNITS_CHARS} characters"
+                )
+            declared = items * dtype.itemsize
             if declared > info.file_size:
                 raise GridFileError(
                     f"{path}: member {name!r} declares shape {shape} {dtype} ({declared} bytes) "
@@ -222,7 +264,7 @@ def _read_npy_member(path: Path, archive: zipfile.ZipFile, info: zipfile.ZipInfo
             return np.lib.format.read_array(fh, allow_pickle=False)
     except GridFileError:
         raise
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError) as exc:
         raise GridFileError(f"{path}: member {name!r} is not a readable array: {exc}") from exc
 
 
@@ -312,9 +354,12 @@ def _parse_ply_header(path: Path, data: bytes) -> _Header:
             if rest:
                 obj_info[rest[0]] = rest[1].strip() if len(rest) > 1 else ""
         elif key == "element":
-            if len(words) != 3 or not words[2].isdigit():
-                raise fail(f"header line {lineno}: expected 'element <name> <count>', got {line!r}")
-            elements.append(_Element(words[1], int(words[2])))
+            count = _count(words[2]) if len(words) == 3 else None
+            if count is None:
+                shown = line if len(line) <= 80 else line[:77] + "..."
+                raise fail(f"header line {lineno}: expected 'element <name> <count>' with a count of at most "
+                           f"{MAX_COUNT_DIGITS} digits, got {shown!r}")
+            elements.append(_Element(words[1], count))
         elif key == "property":
             if not elements:
                 raise fail(f"header line {lineno}: 'property' before any 'element'")
@@ -339,6 +384,13 @@ def _parse_ply_header(path: Path, data: bytes) -> _Header:
     return _Header(fmt, elements, obj_info, comments, offset)
 
 
+def _count(text: str) -> int | None:
+    """A header count: ASCII digits, at most :data:`MAX_COUNT_DIGITS` of them (None otherwise)."""
+    if not (text.isascii() and text.isdigit()) or len(text) > MAX_COUNT_DIGITS:
+        return None
+    return int(text)
+
+
 def _header_int(path: Path, header: _Header, key: str) -> int:
     value = header.obj_info.get(key)
     if value is None:
@@ -346,9 +398,39 @@ def _header_int(path: Path, header: _Header, key: str) -> int:
             f"{path}: header has no 'obj_info {key}' line; "
             f"a range-grid PLY needs num_rows and num_cols"
         )
-    if not value.isdigit() or int(value) < 1:
-        raise GridFileError(f"{path}: 'obj_info {key}' must be a positive integer, got {value!r}")
-    return int(value)
+    count = _count(value)
+    if count is None or count < 1:
+        raise GridFileError(
+            f"{path}: 'obj_info {key}' must be a positive integer of at most {MAX_COUNT_DIGITS} digits, "
+            f"got {value[:40]!r}{'...' if len(value) > 40 else ''}"
+        )
+    return count
+
+
+def _check_ply_size(path: Path, header: _Header, size: int) -> None:
+    """The grid size and the file size within what the header's counts allow (before reading the body)."""
+    counts = {e.name: e.count for e in header.elements}
+    rows, cols = (_header_int(path, header, key) for key in ("num_rows", "num_cols"))
+    if rows * cols > MAX_GRID_SAMPLES:
+        raise GridFileError(f"{path}: obj_info num_rows x num_cols = {rows} x {cols} = {rows * cols} samples; "
+                            f"the limit is {MAX_GRID_SAMPLES}")
+    for name, count in counts.items():
+        if count > MAX_GRID_SAMPLES:
+            raise GridFileError(f"{path}: element {name} {count}: the limit is {MAX_GRID_SAMPLES}")
+    values = sum(e.count * len(e.properties) for e in header.elements)
+    lists = sum(e.count for e in header.elements for p in e.properties if p.count_dtype is not None)
+    if header.format == "ascii":  # a list entry holds its count and (in a range grid) at most one index
+        most = (values + lists) * MAX_ASCII_VALUE_BYTES + 1024
+        why = f"{values + lists} values of at most {MAX_ASCII_VALUE_BYTES} bytes each"
+    else:
+        item = {p.name: np.dtype(p.dtype).itemsize + (np.dtype(p.count_dtype).itemsize if p.count_dtype else 0)
+                for e in header.elements for p in e.properties}
+        most = sum(e.count * sum(item[p.name] for p in e.properties) for e in header.elements)
+        why = "its elements with every list of length one"
+    body = size - header.body_offset
+    if body > most:
+        raise GridFileError(f"{path}: {body} bytes after the header; its counts allow at most {most} ({why}): "
+                            "the header declares fewer than the file holds")
 
 
 def _ply_units(header: _Header) -> str:
@@ -408,11 +490,35 @@ def _walk_lists(counts: np.ndarray, head: int, item: int, entries: int) -> tuple
     return starts.astype(np.int64), int(nxt[starts[-1]])
 
 
-def _read_ply(path: Path, data: bytes, units: str | None) -> Grid:
+def _read_ply(path: Path, size: int, units: str | None) -> Grid:
     def fail(msg: str) -> GridFileError:
         return GridFileError(f"{path}: {msg}")
 
-    header = _parse_ply_header(path, data)
+    with open(path, "rb") as fh:
+        data = fh.read(MAX_PLY_HEADER)
+        header = _parse_ply_header(path, data)
+        rows, cols = _check_ply_header(path, header)
+        _check_ply_size(path, header, size)  # before the body is read: its size follows from the header
+        data += fh.read()
+
+    vertex, grid_el = header.elements
+    vprops, gprop = vertex.properties, grid_el.properties[0]
+    periodic_flag = header.obj_info.get("periodic", "0").strip()
+    nvert, entries = vertex.count, grid_el.count
+    order = PLY_FORMATS[header.format]
+    if header.format == "ascii":
+        xyz, index = _read_ascii_body(path, data[header.body_offset :], vprops, nvert, entries)
+    else:
+        xyz, index = _read_binary_body(path, data, header.body_offset, vprops, gprop, order, nvert, entries)
+    return _ply_grid(path, header, xyz, index, rows, cols, units)
+
+
+def _check_ply_header(path: Path, header: _Header) -> tuple[int, int]:
+    """A range-grid PLY's elements and properties; returns (rows, cols)."""
+
+    def fail(msg: str) -> GridFileError:
+        return GridFileError(f"{path}: {msg}")
+
     names = [e.name for e in header.elements]
     if names != ["vertex", "range_grid"]:
         raise fail(f"expected elements 'vertex' then 'range_grid' (in that order, nothing else), got {names}")
@@ -442,14 +548,18 @@ def _read_ply(path: Path, data: bytes, units: str | None) -> Grid:
     periodic_flag = header.obj_info.get("periodic", "0").strip()
     if periodic_flag not in ("0", "1"):
         raise fail(f"'obj_info periodic' must be 0 or 1, got {periodic_flag!r}")
+    return rows, cols
 
-    nvert, entries = vertex.count, grid_el.count
-    order = PLY_FORMATS[header.format]
-    if header.format == "ascii":
-        xyz, index = _read_ascii_body(path, data[header.body_offset :], vprops, nvert, entries)
-    else:
-        xyz, index = _read_binary_body(path, data, header.body_offset, vprops, gprop, order, nvert, entries)
 
+def _ply_grid(path: Path, header: _Header, xyz: np.ndarray, index: np.ndarray, rows: int, cols: int,
+              units: str | None) -> Grid:
+    """The grid of a range-grid PLY's vertices and entries, after checking the indices."""
+
+    def fail(msg: str) -> GridFileError:
+        return GridFileError(f"{path}: {msg}")
+
+    nvert, entries = header.elements[0].count, header.elements[1].count
+    periodic_flag = header.obj_info.get("periodic", "0").strip()
     valid = index >= 0
     bad = valid & (index >= nvert)
     if bad.any() or (index < -1).any():
@@ -484,6 +594,10 @@ def _read_ascii_body(
     path: Path, body: bytes, vprops: list[_Property], nvert: int, entries: int
 ) -> tuple[np.ndarray, np.ndarray]:
     tokens = body.split()
+    longest = max(map(len, tokens), default=0)
+    if longest > MAX_ASCII_TOKEN:
+        k = next(i for i, t in enumerate(tokens) if len(t) == longest)
+        raise GridFileError(f"{path}: body value {k} has {longest} characters; the limit is {MAX_ASCII_TOKEN}")
     nprop = len(vprops)
     nvalues = nvert * nprop
     if len(tokens) < nvalues + entries:
@@ -509,7 +623,7 @@ def _read_ascii_body(
         k = next(i for i, t in enumerate(rest) if not _is_int(t))
         raise GridFileError(
             f"{path}: range_grid value {rest[k][:40]!r} (token "
-            f"{nvalues + k} of the body) is not an integer"
+            f"{nvalues + k} of the body) is not an integer of at most 64 bits"
         ) from None
     starts, end = _walk_lists(ints, 1, 1, entries)
     index = _entries_to_index(path, starts, ints, len(rest), lambda at: ints[at], head=1, item=1)
@@ -612,11 +726,12 @@ def _is_float(token: bytes) -> bool:
 
 
 def _is_int(token: bytes) -> bool:
+    """An integer that fits an int64 (as ``astype(np.int64)`` needs)."""
     try:
-        int(token)
+        value = int(token)
     except ValueError:
         return False
-    return True
+    return -(1 << 63) <= value < (1 << 63)
 
 
 # -- PLY: writing ------------------------------------------------------------------------------

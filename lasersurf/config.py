@@ -19,7 +19,6 @@ the file, the key and what is allowed.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from typing import Any
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.fitting.options import FitOptions
 from lasersurf.loader import dump, limits, load
+from lasersurf.toml_files import read_toml
 from lasersurf.triangulation.known_object import KnownObject
 from lasersurf.triangulation.laser_line import DetectionConfig
 from lasersurf.triangulation.triangulate import Cylinder
@@ -147,15 +147,8 @@ def load_config(path: str | Path | None) -> ScannerConfig:
     """Read a configuration file (``None``: all defaults)."""
     if path is None:
         return ScannerConfig()
-    source = str(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{source}: no such configuration file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML ({exc})") from None
-    return config_from_dict(doc, source=source)
+    doc = read_toml(path, error=ConfigError, what="configuration file")
+    return config_from_dict(doc, source=str(path))
 
 
 def config_from_dict(doc: dict[str, Any], *, source: str) -> ScannerConfig:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import asdict
 import time
 from pathlib import Path
@@ -18,6 +19,8 @@ import numpy as np
 
 from lasersurf.fitting import FitOptions, FitResult, Grid, LevelStats, fit
 from lasersurf.fitting.atomic_file import atomic_write
+from lasersurf.fitting.errors import FitParameterError
+from lasersurf.fitting.limits import MAX_MESH_VERTICES
 from lasersurf.fitting.closing import closed_mesh, mesh_measures, require_tube
 from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.preview import write_preview
@@ -76,6 +79,7 @@ def fit_grid(
         require_occt()  # the missing extra is said before the fit, not after
     if close:
         require_tube(grid)
+    check_mesh_step(grid, mesh_step)
     start = time.perf_counter()
     result = fit(grid, options, progress=log_level)
     report = {"input": input_report(grid, input_path), **result.report()}
@@ -94,6 +98,30 @@ def write_report(outdir: Path, report: dict[str, Any]) -> None:
     with atomic_write(outdir / "report.json", text=True) as fh:
         json.dump(report, fh, indent=2)
         fh.write("\n")
+
+
+def mesh_vertices(grid: Grid, step: float) -> int:
+    """Vertices of the mesh :meth:`BezierSurface.tessellate` makes at ``step`` (an upper bound)."""
+    rows, cols = grid.shape
+    return (int((rows - 1) / step) + 2) * (int(cols / step) + 2)
+
+
+def check_mesh_step(grid: Grid, mesh_step: float | None) -> None:
+    """A mesh step that is a positive number and gives at most :data:`MAX_MESH_VERTICES` vertices."""
+    if mesh_step is None:
+        return
+    rows, cols = grid.shape
+    if not (isinstance(mesh_step, (int, float)) and math.isfinite(mesh_step) and mesh_step > 0):
+        raise FitParameterError(f"--mesh-step: expected a positive number of grid samples, got {mesh_step!r}")
+    vertices = mesh_vertices(grid, mesh_step)
+    if vertices > MAX_MESH_VERTICES:
+        finest = (rows * cols / MAX_MESH_VERTICES) ** 0.5
+        while mesh_vertices(grid, finest) > MAX_MESH_VERTICES:
+            finest *= 1.05
+        raise FitParameterError(
+            f"--mesh-step {mesh_step:g}: about {vertices} mesh vertices for a {rows} x {cols} grid; the limit is "
+            f"{MAX_MESH_VERTICES} (give --mesh-step {finest:.3g} or more)"
+        )
 
 
 def default_mesh_step(grid: Grid) -> float:

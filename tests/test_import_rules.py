@@ -4,8 +4,9 @@ fitting and acquisition import no other stage; triangulation may import fitting;
 import acquisition and triangulation; only ``lasersurf/`` (the wiring) joins them all. The stages
 are installed as ``lasersurf.<stage>``: the bare top-level names must never be imported.
 
-One module is no stage: ``lasersurf.loader``, the strict loader every stage loads its options and
-documents with. Any stage may import it; it imports only the standard library.
+Two modules are no stage: ``lasersurf.loader``, the strict loader every stage loads its options and
+documents with, and ``lasersurf.toml_files``, which reads their TOML files within limits. Any stage
+may import them; they import only the standard library.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ ALLOWED = {
     "triangulation": {"fitting"},
     "simulators": {"acquisition", "triangulation"},
 }
-FOUNDATION = {"lasersurf.loader"}
+FOUNDATION = {"lasersurf.loader", "lasersurf.toml_files"}
 
 
 def _module_name(path: Path, stage: str) -> str:

@@ -32,7 +32,6 @@ The TOML document::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +40,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lasersurf.toml_files import parse_toml, read_toml
 from lasersurf.triangulation.errors import TriangulationError
 
 UNIT_TOLERANCE = 1e-6
@@ -505,10 +505,7 @@ class RigModel:
     @classmethod
     def from_toml_string(cls, text: str, source: str = "<string>") -> RigModel:
         """Parse and validate a TOML document; errors name ``source``."""
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise RigModelError(f"{source}: not valid TOML: {exc}") from None
+        doc = parse_toml(text, source=source, error=RigModelError)
         try:
             return cls.from_dict(doc)
         except RigModelError as exc:
@@ -524,24 +521,15 @@ class RigModel:
     def from_toml(cls, path: str | Path) -> RigModel:
         """Read and validate a TOML file; any problem raises :class:`RigModelError` naming the file."""
         path = Path(path)
+        doc = _read_toml(path)
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise RigModelError(f"{path}: cannot read rig model ({exc.strerror or exc})") from None
-        except UnicodeDecodeError:
-            raise RigModelError(f"{path}: not valid TOML: not UTF-8 text") from None
-        return cls.from_toml_string(text, source=str(path))
+            return cls.from_dict(doc)
+        except RigModelError as exc:
+            raise RigModelError(f"{path}: {exc}") from None
 
 
 def _read_toml(path: str | Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise RigModelError(f"{path}: cannot read it ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise RigModelError(f"{path}: not valid TOML: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigModelError(f"{path}: not valid TOML ({exc})") from None
+    return read_toml(path, error=RigModelError, what="rig model or camera calibration")
 
 
 def read_calibration(path: str | Path) -> tuple[CameraModel, RigModel | None]:

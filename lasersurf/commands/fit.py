@@ -79,6 +79,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from lasersurf.scanning import POISSON_FILE, write_grid_poisson  # late: open3d (Poisson meshing)
 
+    options = FitOptions(  # checked before any work
+        threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
+        quantile=args.quantile, jump=args.jump, cuts=args.cuts, bridge=args.bridge,
+    )
     claim_output_folder(args.output, overwrite=args.overwrite, inputs=[args.input])
     args.output.mkdir(parents=True, exist_ok=True)  # an unusable output folder fails before any work
     grid = load_input(args.input)
@@ -87,10 +91,6 @@ def run(args: argparse.Namespace) -> int:
         args.input, *grid.shape, grid.valid_count, "periodic" if grid.periodic else "open", grid.units,
     )
     poisson = write_grid_poisson(args.output, grid) if args.poisson else None
-    options = FitOptions(
-        threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
-        quantile=args.quantile, jump=args.jump, cuts=args.cuts, bridge=args.bridge,
-    )
     _, report = fit_grid(
         grid, args.output, input_path=args.input, options=options, mesh_format=args.mesh_format,
         mesh_step=args.mesh_step, step_file=args.step_file, close=args.close,

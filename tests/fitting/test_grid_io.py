@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import tracemalloc
 import zipfile
 from pathlib import Path
@@ -12,6 +13,7 @@ import pytest
 from lasersurf.fitting.errors import GridFileError
 from lasersurf.fitting.grid import Grid
 from lasersurf.fitting.grid_io import read_grid, write_grid
+from lasersurf.fitting.limits import MAX_GRID_SAMPLES
 
 BUNNY = "stanford-bunny-range/bun000.ply"
 
@@ -263,8 +265,8 @@ def test_truncated_body(tmp_path: Path, fmt: str) -> None:
 def test_huge_lying_vertex_count_fails_fast_without_allocating(tmp_path: Path, fmt: str) -> None:
     path = write(tmp_path, replace_header(tiny_ply(fmt), "element vertex 14", f"element vertex {10**12}"))
     tracemalloc.start()
-    try:
-        expect_error(path, "lying header")
+    try:  # refused by the sample limit before the body is read (was: by the body's size)
+        expect_error(path, r"element vertex 1000000000000: the limit is 16000000")
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -276,7 +278,7 @@ def test_huge_lying_grid_size_fails_fast(tmp_path: Path) -> None:
     data = replace_header(data, "obj_info num_cols 4", "obj_info num_cols 1000000")
     data = replace_header(data, "obj_info num_rows 4", "obj_info num_rows 1000000")
     data = replace_header(data, "element range_grid 16", f"element range_grid {10**12}")
-    expect_error(write(tmp_path, data), "lying header")
+    expect_error(write(tmp_path, data), r"1000000 x 1000000 = 1000000000000 samples; the limit is 16000000")
 
 
 @pytest.mark.parametrize(
@@ -284,7 +286,8 @@ def test_huge_lying_grid_size_fails_fast(tmp_path: Path) -> None:
     [
         ("ascii", 13, r"range_grid value b'0.0' \(token 39 of the body\) is not an integer"),
         ("ascii", 15, "range_grid entry 0 has list count 12"),
-        ("binary_little_endian", 13, "52 bytes after the last range_grid entry"),
+        # refused from the file size before the body is read (was: 52 bytes after the last entry)
+        ("binary_little_endian", 13, "240 bytes after the header; its counts allow at most 236"),
     ],
 )
 def test_header_with_wrong_vertex_count(tmp_path: Path, fmt: str, declared: int, match: str) -> None:
@@ -368,8 +371,8 @@ def test_suffix_and_missing_file(tmp_path: Path) -> None:
         write_grid(small_grid(), tmp_path / "g")
     with pytest.raises(GridFileError, match="cannot read"):
         read_grid(tmp_path / "absent.ply")
-    with pytest.raises(GridFileError, match="not a readable .npz"):
-        read_grid(tmp_path / "absent.npz")
+    with pytest.raises(GridFileError, match="absent.npz: cannot read: No such file"):  # as for .ply (was: not a
+        read_grid(tmp_path / "absent.npz")  # readable .npz archive)
 
 
 # -- malformed npz -----------------------------------------------------------------------------
@@ -450,3 +453,120 @@ def test_npz_lying_array_header(tmp_path: Path) -> None:
     finally:
         tracemalloc.stop()
     assert peak < 5_000_000
+
+
+# -- limits (issue 13): every failing input of the issue, refused with one line naming the file, --
+# -- the field and the limit, before anything the file asks for is allocated ----------------------
+
+
+def test_5000_digit_counts_in_a_ply_header_are_refused(tmp_path: Path) -> None:
+    # issue 13: ValueError (int max str digits) from 'element vertex' and 'obj_info num_rows'
+    huge = "9" * 5000
+    expect_error(write(tmp_path, replace_header(tiny_ply(), "element vertex 14", f"element vertex {huge}")),
+                 r"header line 6: expected 'element <name> <count>' with a count of at most 18 digits, "
+                 r"got 'element vertex 9999")
+    expect_error(write(tmp_path, replace_header(tiny_ply(), "obj_info num_rows 4", f"obj_info num_rows {huge}")),
+                 r"'obj_info num_rows' must be a positive integer of at most 18 digits, got '9999")
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_a_grid_larger_than_the_sample_limit_is_refused_from_its_header(tmp_path: Path, fmt: str) -> None:
+    side = 4001  # 16 008 001 samples
+    data = replace_header(tiny_ply(fmt), "obj_info num_rows 4", f"obj_info num_rows {side}")
+    data = replace_header(data, "obj_info num_cols 4", f"obj_info num_cols {side}")
+    data = replace_header(data, "element range_grid 16", f"element range_grid {side * side}")
+    expect_error(write(tmp_path, data), f"{side} x {side} = {side * side} samples; the limit is {MAX_GRID_SAMPLES}")
+
+
+def test_a_huge_range_grid_index_is_refused(tmp_path: Path) -> None:
+    # issue 13: an ASCII index of 99999999999999999999 ended in StopIteration
+    data = tiny_ply().replace(b"\n1 0\n", b"\n1 99999999999999999999\n", 1)
+    expect_error(write(tmp_path, data),
+                 r"range_grid value b'99999999999999999999' \(token \d+ of the body\) is not an integer of at most 64")
+
+
+def test_an_overlong_ascii_value_is_refused(tmp_path: Path) -> None:
+    data = tiny_ply().replace(b"\n1 0\n", b"\n1 " + b"0" * 65 + b"\n", 1)
+    expect_error(write(tmp_path, data), r"body value \d+ has 65 characters; the limit is 64")
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_a_valid_ply_followed_by_100_mb_is_refused_unread(tmp_path: Path, fmt: str) -> None:
+    # issue 13: 100 MB of zeros after a valid PLY peaked at 3 GB RSS before the refusal
+    path = write(tmp_path, tiny_ply(fmt))
+    size = path.stat().st_size
+    with open(path, "r+b") as fh:
+        fh.truncate(size + 100_000_000)  # sparse zeros
+    tracemalloc.start()
+    try:
+        expect_error(path, r"100000\d\d\d bytes after the header; its counts allow at most \d+")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4_000_000  # the 1 MiB header read and little else
+
+
+def _corrupt_npz(tmp_path: Path) -> Path:
+    path = tmp_path / "g.npz"
+    write_grid(small_grid(), path)
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("points.npy")
+        start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    data = bytearray(path.read_bytes())
+    for k in range(start + 40, start + 80):  # inside the deflate stream of 'points'
+        data[k] ^= 0x5A
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_a_corrupted_npz_is_refused(tmp_path: Path) -> None:
+    # issue 13: zlib.error from a damaged deflate stream
+    expect_error(_corrupt_npz(tmp_path), r"member 'points.npy' is not a readable array")
+
+
+def test_an_npz_member_declaring_more_than_a_grid_is_refused(tmp_path: Path) -> None:
+    # within the deflate ratio, but more samples than the limit: refused before it is inflated
+    path = tmp_path / "g.npz"
+    np.savez_compressed(path, points=np.zeros((4100, 4100, 3), np.float32), periodic=np.array(False))
+    expect_error(path, r"member 'points.npy' declares shape \(4100, 4100, 3\) float32; the limit is 48000000 items")
+
+
+def _npz(tmp_path: Path, points: np.ndarray) -> Path:
+    path = tmp_path / "g.npz"
+    np.savez(path, points=points, periodic=np.array(False))
+    return path
+
+
+def test_a_grid_of_identical_points_is_refused(tmp_path: Path) -> None:
+    # issue 13: fit ended in the preview with a NaN turned to int
+    expect_error(_npz(tmp_path, np.full((6, 7, 3), 12.5)),
+                 r"points: the samples span 0 mm \(bounding-box diagonal\); the limit is at least 1.25e-08")
+
+
+def test_coordinates_beyond_the_limit_are_refused(tmp_path: Path) -> None:
+    # issue 13: the grid x 1e305 ended in LinAlgError
+    expect_error(_npz(tmp_path, small_grid().points * 1e305), r"points: a coordinate of .*e\+306 mm; the limit is 1e\+12")
+
+
+def test_a_tiny_object_far_from_the_origin_is_refused(tmp_path: Path) -> None:
+    points = small_grid().points * 1e-6 + 1e5  # a 90 nm object 100 m away: float64 keeps 6 digits of it
+    expect_error(_npz(tmp_path, points), r"the samples span 9.04e-05 mm .*the limit is at least 0.0001 ")
+
+
+def test_the_limits_leave_real_grids_alone(tmp_path: Path, data_dir: Path) -> None:
+    bunny = read_grid(data_dir / "stanford-bunny-range" / "bun000.ply")
+    assert bunny.units == "m" and 0.1 < bunny.extent() < 0.3
+    path = tmp_path / "far.npz"
+    write_grid(Grid(small_grid().points * 1e-3 + 1e3), path)  # a 50 um object 1 m away: fine
+    assert read_grid(path).extent() > 0
+
+
+@pytest.mark.parametrize("kind", ["directory", "FIFO"])
+def test_a_grid_file_that_is_not_a_regular_file_is_refused(tmp_path: Path, kind: str) -> None:
+    path = tmp_path / "g.ply"
+    if kind == "directory":
+        path.mkdir()
+    else:
+        os.mkfifo(path)  # reading it would block
+    with pytest.raises(GridFileError, match="not a regular file"):
+        read_grid(path)

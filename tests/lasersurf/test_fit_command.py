@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import open3d as o3d
 import pytest
 
@@ -232,3 +233,38 @@ def test_poisson_of_a_grid_without_viewpoints_is_one_line_before_fitting(tmp_pat
     err = capsys.readouterr().err.strip()
     assert "no viewpoints" in err and len(err.splitlines()) == 1
     assert not (out / "report.json").exists() and not (out / "surface.json").exists()
+
+
+def _one_error(capsys: pytest.CaptureFixture[str]) -> str:
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.mark.parametrize(("points", "message"), [
+    # issue 13: a grid of identical points ended in the preview (NaN to int), one x 1e305 in LinAlgError
+    (lambda: np.full((8, 9, 3), 3.0), "points: the samples span 0 mm (bounding-box diagonal); the limit is at least"),
+    (lambda: sphere().points * 1e305, "points: a coordinate of 5e+306 mm; the limit is 1e+12"),
+])
+def test_degenerate_grids_are_one_line_errors(tmp_path: Path, capsys, points, message: str) -> None:
+    path = tmp_path / "g.npz"
+    np.savez(path, points=points(), periodic=np.array(False))
+    assert main(["fit", str(path), "-o", str(tmp_path / "out"), "--threshold", "0.1"]) == 2
+    assert message in _one_error(capsys)
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    # issue 13: --threshold 0 was accepted; --mesh-step 0.0001 tried to allocate 1.4 TiB after the fit
+    (["--threshold", "0"], "lasersurf fit: error: threshold: expected a number in (0, 1000000], got 0.0"),
+    (["--threshold", "nan"], "threshold: expected a number in (0, 1000000], got nan"),
+    (["--max-depth", "99"], "max_depth: expected an integer in [0, 30], got 99"),
+    (["--mesh-step", "0.0001"], "--mesh-step 0.0001: about 189001860004 mesh vertices for a 31 x 63 grid; the limit "
+                                "is 16000000 (give --mesh-step 0.011 or more)"),
+    (["--mesh-step", "-1"], "--mesh-step: expected a positive number of grid samples, got -1.0"),
+])
+def test_fit_options_out_of_range_are_refused_before_any_work(tmp_path: Path, capsys, option, message) -> None:
+    out = tmp_path / "out"
+    args = ["-q", "fit", "builtin:sphere", "-o", str(out), *(["--threshold", "0.05"] if option[0] != "--threshold" else [])]
+    assert main([*args, *option]) == 2
+    assert message in _one_error(capsys)
+    assert not any(out.glob("*"))  # nothing written

@@ -138,5 +138,5 @@ def test_camera_toml_round_trip_and_rig_or_camera_files(tmp_path: Path) -> None:
     (tmp_path / "bad.toml").write_text("[platform]\n")
     with pytest.raises(RigModelError, match=r"bad.toml: expected a \[camera\] table"):
         CameraModel.from_toml(tmp_path / "bad.toml")
-    with pytest.raises(RigModelError, match="none.toml: cannot read it"):
+    with pytest.raises(RigModelError, match="none.toml: cannot read: no such"):  # the one TOML reader's words
         read_calibration(tmp_path / "none.toml")
