@@ -132,6 +132,13 @@ def reestablish_origin(board: Board, probe: BoardProbe, candidates: Sequence[flo
     return info
 
 
+def check_resumable(reader: SessionReader) -> None:
+    """Raise :class:`ResumeError` if the session finished successfully (saying how to remake its outputs)."""
+    if reader.complete:
+        raise ResumeError(f"{reader.directory}: the scan finished successfully; nothing to resume (if its outputs "
+                          f"are missing, make them from the recording: lasersurf replay {reader.directory} -o OUTDIR)")
+
+
 def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clock,
                 consumers: Sequence[Consumer] = (), confirm_reset: bool = False, progress: bool | None = None,
                 queue_size: int = 16, record_queue: int = 8, wall_time: Callable[[], float] = time.time,
@@ -163,9 +170,7 @@ def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clo
         The board lost its position and ``confirm_reset`` is False.
     """
     reader = SessionReader(session)
-    if reader.complete:
-        raise ResumeError(f"{reader.directory}: the scan finished successfully; nothing to resume (if its outputs "
-                          f"are missing, make them from the recording: lasersurf replay {reader.directory} -o OUTDIR)")
+    check_resumable(reader)
     reader.verify()
     plan = reader.plan
     first = reader.first_incomplete_step()

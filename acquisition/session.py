@@ -225,6 +225,35 @@ def png_size(data: bytes, *, what: str) -> tuple[int, int]:
     return width, height
 
 
+def session_uid(directory: Path) -> str | None:
+    """The uid of the scan recorded in ``directory`` (its start line only); None if nothing was recorded.
+
+    Raises
+    ------
+    SessionError
+        Not a session, or its start line cannot be read.
+    """
+    journal = Path(directory) / JOURNAL
+    if unstarted(Path(directory)):
+        return None
+    try:
+        fd = os.open(journal, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        raise SessionError(f"{directory}: not a session (no readable {JOURNAL}: {exc.strerror})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise SessionFormatError(f"{journal}: not a regular file")
+        head = os.read(fd, MAX_LINE_BYTES + 1)
+    finally:
+        os.close(fd)
+    if b"\n" not in head:
+        raise SessionFormatError(f"{journal}:1: no complete start line")
+    doc = from_line(head[: head.index(b"\n")], where=f"{journal}:1")
+    if not isinstance(doc, Start):
+        raise SessionFormatError(f"{journal}:1: expected the start document first, got {doc.name!r}")
+    return doc.uid
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:

@@ -1,7 +1,9 @@
 """Atomic file writing: a temporary file beside the target, renamed over it when complete.
 
 A reader never sees a partially written file under the final name: either the old file (or none)
-or the complete new one.
+or the complete new one; the file is fsynced before the rename and the folder after it, so a
+crash or power loss leaves one or the other too. :func:`atomic_write` hands out an open file,
+:func:`atomic_path` a temporary name for writers that take one (open3d, OpenCV).
 """
 
 from __future__ import annotations
@@ -46,9 +48,53 @@ def atomic_write(path: str | os.PathLike[str], *, text: bool = False) -> Iterato
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
+        _fsync_dir(target.parent)
     except BaseException:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
         raise
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """A temporary name beside ``path`` (same suffix) for a writer that takes a file name (open3d,
+    OpenCV); on success the file is fsynced and renamed to ``path``.
+
+    Yields
+    ------
+    Path
+        Write the whole file there. If the block raises, or leaves no file, the temporary file is
+        removed and ``path`` is left untouched.
+    """
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}", dir=target.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        if os.path.getsize(tmp) == 0:
+            raise OSError(f"{target}: the writer left an empty file")
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, target)
+        _fsync_dir(target.parent)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (the directory entry reaches the disk)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -38,6 +38,7 @@ from lasersurf.acquisition.session import SessionReader, SessionRecorder, record
 from lasersurf.config import ConfigError, ScannerConfig
 from lasersurf.devices import open_rig
 from lasersurf.fitting_outputs import write_report
+from lasersurf.output_folder import claim, scan_owner
 from lasersurf.triangulation.calibration import (
     CharucoPattern,
     ChessboardPattern,
@@ -258,6 +259,8 @@ class CalibrateOptions:
     views: int = 20
     replay: Path | None = None
     progress: bool | None = None
+    overwrite: bool = False
+    inputs: tuple[Path | str | None, ...] = ()
 
 
 def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) -> dict[str, Any]:
@@ -274,12 +277,14 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
         sim = ciclop() if config.simulation.preset == "ciclop" else ciclop_small()
         if config.simulation.noise == "none":
             sim = sim.with_params(noise_sigma=0.0)
-    outdir.mkdir(parents=True, exist_ok=True)
     base = options.camera_calibration
     if kind == "all" and base is not None:
         raise ConfigError("calibrate all: calibrates the camera itself; do not give --camera-calibration")
     if kind == "all" and options.replay is not None:
         raise ConfigError("--replay: a recording holds one procedure; replay it with intrinsics, lasers or platform")
+    owner = None if options.replay is None else scan_owner(SessionReader(options.replay).start.uid)
+    inputs = (options.camera_calibration, options.replay, *options.inputs)
+    claim(outdir, owner, overwrite=options.overwrite, inputs=inputs).prepare()
     report: dict[str, Any] = {"kind": kind, "simulated": sim is not None}
     seconds: dict[str, float] = {}
     camera: CameraModel | None = None

@@ -19,13 +19,16 @@ import open3d as o3d
 from lasersurf.acquisition.board import STEPS_PER_REV
 from lasersurf.acquisition.documents import Document, DocumentRouter, Event, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
-from lasersurf.acquisition.resume import resume_scan
+from lasersurf.acquisition.resume import check_resumable, resume_scan
 from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, TerminatedError
-from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay
+from lasersurf.acquisition.session import SessionReader, SessionRecorder, replay, session_uid
 from lasersurf.config import ConfigError, ScannerConfig, config_from_dict
 from lasersurf.devices import open_rig
 from lasersurf.fitting import Grid
 from lasersurf.fitting.surface_io import write_mesh
+from lasersurf.fitting.atomic_file import atomic_path
+from lasersurf.loader import dump
+from lasersurf.output_folder import OutputFolder, claim, scan_owner
 from lasersurf.fitting_outputs import fit_grid, write_report
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.grid_builder import GridBuilder, ReconstructionConfig
@@ -150,12 +153,18 @@ def write_poisson(outdir: Path, points: np.ndarray, normals: np.ndarray, *, dept
     return mesh
 
 
-def write_grid_poisson(outdir: Path, grid: Grid, *, depth: int = 8) -> PoissonMesh:
-    """``mesh_poisson.ply`` of a grid's samples, their normals from the grid neighbourhood facing
-    the grid's viewpoints (what ``lasersurf fit --poisson`` writes)."""
+def check_grid_poisson(grid: Grid) -> None:
+    """Raise :class:`MeshingError` unless :func:`write_grid_poisson` can mesh ``grid`` (before anything is written)."""
     if grid.viewpoints is None:
         raise MeshingError("--poisson: this grid has no viewpoints to orient its normals by (the grid.npz of a "
                            "lasersurf scan has them); fit without --poisson")
+
+
+def write_grid_poisson(outdir: Path, grid: Grid, *, depth: int = 8) -> PoissonMesh:
+    """``mesh_poisson.ply`` of a grid's samples, their normals from the grid neighbourhood facing
+    the grid's viewpoints (what ``lasersurf fit --poisson`` writes)."""
+    check_grid_poisson(grid)
+    assert grid.viewpoints is not None
     normals, _ = grid_normals(grid.points, grid.viewpoints, periodic=grid.periodic)
     ok = grid.valid
     return write_poisson(outdir, grid.points[ok], normals[ok], depth=depth)
@@ -212,6 +221,7 @@ def replay_session(
     stop = replay(reader, [recon, *consumers])
     scan = {
         "session": str(session),
+        "uid": reader.start.uid,
         "exit_status": stop.exit_status if stop is not None else "interrupted",
         "events": recon.events,
         "seconds": {"replay": time.perf_counter() - t0},
@@ -222,6 +232,7 @@ def replay_session(
 def replay_into(
     session: str | Path, outdir: Path, *, config: ScannerConfig | None = None,
     overrides: Callable[[ScannerConfig], ScannerConfig] | None = None, rig: RigModel | None = None,
+    overwrite: bool = False, inputs: Sequence[Path | str | None] = (),
 ) -> dict[str, Any]:
     """What ``lasersurf replay`` does: reprocess the recording ``session`` into ``outdir`` (created).
 
@@ -237,6 +248,11 @@ def replay_into(
         Applied to that configuration (the command line's options, ``commands.options.Overrides``).
     rig : RigModel, optional
         A new calibration; default the rig model recorded in the session.
+    overwrite : bool
+        ``outdir`` may hold another scan's outputs: they are removed first
+        (:mod:`lasersurf.output_folder`); the session's own outputs are always replaced.
+    inputs : sequence of paths
+        Files the command reads besides ``session`` (kept by ``overwrite`` when inside ``outdir``).
 
     Returns
     -------
@@ -244,10 +260,10 @@ def replay_into(
         The report (as written to ``report.json``).
     """
     reader = SessionReader(session)
+    folder = claim(outdir, scan_owner(reader.start.uid), overwrite=overwrite, inputs=[session, *inputs])
     base = recorded_config(reader) if config is None else config
     config = base if overrides is None else overrides(base)
-    outdir.mkdir(parents=True, exist_ok=True)
-    return replay_session(reader, outdir, config, rig=rig)
+    return replay_session(reader, folder.prepare(), config, rig=rig)
 
 
 class ScanFailedError(Exception):
@@ -289,6 +305,7 @@ def _run(execute: Callable[[], ScanResult], session: Path) -> dict[str, Any]:
                               session=session)
     part = scan_part(result, time.perf_counter() - t0)
     part["session"] = str(session)
+    part["uid"] = session_uid(session)
     for line in result.processing_errors:
         log.warning("live processing failed (%s); reprocessing the recording instead", line)
     return part
@@ -307,21 +324,65 @@ def simulated_board_url(port: str | None) -> str | None:
     return port + ("&" if "?" in port else "?") + "clock=virtual"
 
 
+def write_mesh_file(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
+    """Write a mesh with open3d, atomically; read back before it takes its name, since open3d may
+    report success for a file it could not finish (a full disk: RPly prints errors, returns True)."""
+    with atomic_path(path) as tmp:
+        written = o3d.io.write_triangle_mesh(str(tmp), mesh)  # type: ignore[arg-type]  # stubs miss str paths
+        back = o3d.io.read_triangle_mesh(str(tmp)) if written else None  # type: ignore[arg-type]
+        if back is None or len(back.vertices) != len(mesh.vertices) or len(back.triangles) != len(mesh.triangles):
+            raise OSError(f"{path}: open3d could not write the whole mesh (disk full?)")
+
+
+def check_resume(session: Path, config: ScannerConfig, *, simulated: bool) -> SessionReader:
+    """The session to resume, if it can be: not finished, and recorded with the plan (and, for a
+    simulated scan, the simulation) this command asks for, so the new captures match the old."""
+    reader = SessionReader(session)
+    check_resumable(reader)
+    asked = {"plan": config.plan.to_dict()}
+    recorded = {"plan": reader.plan.to_dict()}
+    options = reader.start.processing or {}
+    if simulated and isinstance(options.get("simulation"), dict):
+        asked["simulation"] = dump(config.simulation)
+        recorded["simulation"] = recorded_config(reader).to_dict()["simulation"]
+    for table, want in asked.items():
+        have = recorded[table]
+        for key in sorted(set(want) | set(have)):
+            if want.get(key) != have.get(key):
+                raise ConfigError(
+                    f"--resume {reader.directory}: the scan was recorded with [{table}] {key} = {have.get(key)!r}, "
+                    f"this command asks for {want.get(key)!r}; resume with the options the scan was started with"
+                )
+    return reader
+
+
+def output_folder(config: ScannerConfig, outdir: Path, *, resume: Path | None, overwrite: bool,
+                  simulated: bool, inputs: Sequence[Path | str | None] = ()) -> OutputFolder:
+    """The checked output folder of a scan (:mod:`lasersurf.output_folder`), nothing written yet:
+    a new scan's needs no other outputs; a resumed one's may hold its session's own."""
+    reader = None if resume is None else check_resume(Path(resume), config, simulated=simulated)
+    return claim(outdir, None if reader is None else scan_owner(reader.start.uid), overwrite=overwrite,
+                 inputs=[resume, *inputs])
+
+
 def simulated_scan(
     config: ScannerConfig, outdir: Path, *, resume: Path | None = None, confirm_reset: bool = False,
-    progress: bool | None = None,
+    progress: bool | None = None, overwrite: bool = False, inputs: Sequence[Path | str | None] = (),
 ) -> dict[str, Any]:
     """A scan of a built-in object (or mesh file) on the simulated rig, at virtual time.
 
     The simulated board speaks ``[board] dialect`` (horus-fw, or ``fabscan``), unless ``--port``
-    names a ``sim://`` URL.
+    names a ``sim://`` URL. ``outdir`` follows :mod:`lasersurf.output_folder`: nothing is written
+    (ground truth included) before the folder, the session to resume and the simulated rig have
+    passed their checks; ``overwrite`` keeps the ``inputs`` (files the command reads) inside it.
     """
+    folder = output_folder(config, outdir, resume=resume, overwrite=overwrite, simulated=True, inputs=inputs)
     # the rig first: an object or board that cannot be made leaves no output folder
     scanner = open_simulated_scanner(config, connect=resume is None)
     try:
         return scan_rig(config, outdir, board=scanner.board, camera=scanner.camera, clock=scanner.clock,
                         rig_dict=scanner.rig_dict(), simulated=scanner, resume=resume, confirm_reset=confirm_reset,
-                        progress=progress)
+                        progress=progress, folder=folder)
     finally:
         scanner.close()
 
@@ -345,6 +406,7 @@ def scan_rig(
     config: ScannerConfig, outdir: Path, *, board: Any, camera: Any, clock: Any, rig_dict: dict[str, Any],
     rig: RigModel | None = None, simulated: Any = None, resume: Path | None = None, confirm_reset: bool = False,
     progress: bool | None = None, stop: threading.Event | None = None, consumers: Sequence[Any] = (),
+    folder: OutputFolder | None = None, overwrite: bool = False,
 ) -> dict[str, Any]:
     """Scan with an opened board and camera, then reconstruct and fit (what ``scan`` and ``serve`` run).
 
@@ -361,16 +423,24 @@ def scan_rig(
         Set it to end the scan after the current capture (:class:`ScanFailedError`, session kept).
     consumers : sequence of callables
         Further processing consumers of the scan's documents (a live view).
+    folder : OutputFolder, optional
+        ``outdir`` as :func:`output_folder` checked it; by default it is checked here, with
+        ``overwrite`` (:mod:`lasersurf.output_folder`).
     """
+    if folder is None:
+        folder = output_folder(config, outdir, resume=resume, overwrite=overwrite, simulated=simulated is not None)
+    folder.prepare()
     truth = None
+    processing = config.processing_dict()
     if simulated is not None:
         truth_dir = outdir / "ground_truth"
-        truth_dir.mkdir(parents=True, exist_ok=True)
+        truth_dir.mkdir(exist_ok=True)
         truth = simulated.renderer.object_mesh(0.0)
-        o3d.io.write_triangle_mesh(str(truth_dir / "object.ply"), truth)  # type: ignore[arg-type]  # stubs miss str paths
+        write_mesh_file(truth_dir / "object.ply", truth)
         simulated.sim.rig.to_toml(truth_dir / "rig.toml")
+        processing["simulation"] = dump(config.simulation)  # so a resume can check it is the same
     part, recon = _scan(config, outdir, board, camera, clock, rig_dict, resume=resume, confirm_reset=confirm_reset,
-                        progress=progress, rig=rig, stop=stop, consumers=consumers)
+                        progress=progress, rig=rig, stop=stop, consumers=consumers, processing=processing)
     if simulated is not None:
         sim = config.simulation
         part["simulated"] = {"preset": sim.preset, "object": sim.object, "object_size_mm": sim.object_size_mm,
@@ -380,20 +450,23 @@ def scan_rig(
 
 def real_scan(
     config: ScannerConfig, outdir: Path, *, rig: RigModel, resume: Path | None = None, confirm_reset: bool = False,
-    progress: bool | None = None,
+    progress: bool | None = None, overwrite: bool = False, inputs: Sequence[Path | str | None] = (),
 ) -> dict[str, Any]:
-    """A scan with the board and camera of the configuration and a calibrated rig model."""
+    """A scan with the board and camera of the configuration and a calibrated rig model (``outdir``,
+    ``overwrite`` and ``inputs`` as in :func:`simulated_scan`)."""
+    folder = output_folder(config, outdir, resume=resume, overwrite=overwrite, simulated=False, inputs=inputs)
     with open_rig(config, connect=resume is None) as devices:
-        outdir.mkdir(parents=True, exist_ok=True)  # only once the rig works
+        folder.prepare()  # only once the rig works
         part, recon = _scan(config, outdir, devices.board, devices.camera, devices.clock, rig.to_dict(), resume=resume,
-                            confirm_reset=confirm_reset, progress=progress, rig=rig)
+                            confirm_reset=confirm_reset, progress=progress, rig=rig,
+                            processing=config.processing_dict())
     return finish(recon, outdir, config, scan=part)
 
 
 def _scan(
     config: ScannerConfig, outdir: Path, board: Any, camera: Any, clock: Any, rig_dict: dict[str, Any], *,
-    resume: Path | None, confirm_reset: bool, progress: bool | None, rig: RigModel | None = None,
-    stop: threading.Event | None = None, consumers: Sequence[Any] = (),
+    resume: Path | None, confirm_reset: bool, progress: bool | None, processing: dict[str, Any],
+    rig: RigModel | None = None, stop: threading.Event | None = None, consumers: Sequence[Any] = (),
 ) -> tuple[dict[str, Any], Reconstruction]:
     recon = Reconstruction(reconstruction_config(config), rig)
     if resume is not None:
@@ -403,7 +476,7 @@ def _scan(
     else:
         session = outdir / "session"
         runner = ScanRunner(config.plan, board=board, camera=camera, clock=clock, recorder=SessionRecorder(session),
-                            consumers=[recon, *consumers], rig=rig_dict, processing=config.processing_dict(),
+                            consumers=[recon, *consumers], rig=rig_dict, processing=processing,
                             progress=progress, stop=stop)
         part = _run(runner.run, session)
     if part["processing_errors"]:

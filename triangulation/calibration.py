@@ -39,6 +39,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.triangulation.errors import TriangulationError
 from lasersurf.triangulation.laser_line import DetectionConfig, detect_line
 from lasersurf.triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
@@ -322,7 +323,8 @@ class RigCalibration:
         d.mkdir(parents=True, exist_ok=True)
         toml = self.rig.to_toml(d / f"{name}.toml")
         rep = d / f"{name}_report.json"
-        rep.write_text(json.dumps(self.report, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        with atomic_write(rep, text=True) as fh:
+            fh.write(json.dumps(self.report, indent=2, sort_keys=True) + "\n")
         return toml, rep
 
 

@@ -40,6 +40,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.toml_files import parse_toml, read_toml
 from lasersurf.triangulation.errors import TriangulationError
 
@@ -241,9 +242,10 @@ class CameraModel:
         return [f"{k} = {_toml_value(cam[k])}" for k in ("width", "height", "matrix", "distortion")]
 
     def to_toml(self, path: str | Path) -> Path:
-        """Write ``camera.toml``; returns its path."""
+        """Write ``camera.toml`` (atomically); returns its path."""
         path = Path(path)
-        path.write_text(self.to_toml_string(), encoding="utf-8")
+        with atomic_write(path, text=True) as fh:
+            fh.write(self.to_toml_string())
         return path
 
     @classmethod
@@ -514,7 +516,8 @@ class RigModel:
     def to_toml(self, path: str | Path) -> Path:
         """Write the TOML file; returns its path."""
         path = Path(path)
-        path.write_text(self.to_toml_string(), encoding="utf-8")
+        with atomic_write(path, text=True) as fh:
+            fh.write(self.to_toml_string())
         return path
 
     @classmethod

@@ -66,7 +66,9 @@ class ReplayTask:
         }
 
     def execute(self, outdir: Path) -> dict[str, Any]:
-        return replay_into(self.session, outdir, config=self.config, overrides=self.overrides, rig=self.rig)
+        # the batch made outdir and remakes it (a re-run, --force): its earlier outputs may go
+        return replay_into(self.session, outdir, config=self.config, overrides=self.overrides, rig=self.rig,
+                           overwrite=True)
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,7 @@ class SimulateTask:
         # a scan records into a new or empty session folder: the one of an earlier attempt of this
         # task (killed, failed, or redone with --force) goes; the batch made it and remakes it
         shutil.rmtree(outdir / SESSION_DIR, ignore_errors=True)
-        return simulated_scan(self.config, outdir, progress=False)
+        return simulated_scan(self.config, outdir, progress=False, overwrite=True)
 
 
 Task = ReplayTask | SimulateTask

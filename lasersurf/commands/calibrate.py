@@ -11,7 +11,6 @@ from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrat
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
 from lasersurf.config import ConfigError, load_config
-from lasersurf.output_folder import claim_output_folder
 
 EPILOG = """examples:
   lasersurf calibrate all --simulate -o out/calib                        # simulated Ciclop, true rig in ground_truth/
@@ -71,11 +70,9 @@ def run(args: argparse.Namespace) -> int:
     options = CalibrateOptions(
         kind=args.what, pattern=PatternSpec.parse(args.pattern), simulate=args.simulate,
         camera_calibration=args.camera_calibration, origin_height=args.origin_height, frames=args.frames,
-        views=args.views, replay=args.replay, progress=None if not args.quiet else False,
+        views=args.views, replay=args.replay, progress=None if not args.quiet else False, overwrite=args.overwrite,
+        inputs=(args.config, Path(args.frames).parent if args.frames is not None else None),
     )
-    frames = Path(args.frames).parent if args.frames is not None else None
-    claim_output_folder(args.output, overwrite=args.overwrite, session=args.replay,
-                        inputs=[args.config, args.camera_calibration, args.replay, frames])
     report = calibrate(config, args.output, options)
     print(summary(report, args.output), file=sys.stderr)
     return 0

@@ -9,8 +9,7 @@ from pathlib import Path
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
 from lasersurf.fitting import FitOptions
-from lasersurf.fitting_outputs import MESH_FORMATS, fit_grid, input_names, load_input, write_report
-from lasersurf.output_folder import claim_output_folder
+from lasersurf.fitting_outputs import MESH_FORMATS, check_mesh_step, fit_grid, input_names, load_input, write_report
 
 EPILOG = """examples:
   lasersurf fit builtin:sphere -o out/sphere --threshold 0.05
@@ -77,19 +76,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lasersurf.scanning import POISSON_FILE, write_grid_poisson  # late: open3d (Poisson meshing)
+    from lasersurf.output_folder import claim, fit_owner  # late: the session reader (OpenCV)
+    from lasersurf.scanning import POISSON_FILE, check_grid_poisson, write_grid_poisson  # late: open3d (Poisson meshing)
 
     options = FitOptions(  # checked before any work
         threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
         quantile=args.quantile, jump=args.jump, cuts=args.cuts, bridge=args.bridge,
     )
-    claim_output_folder(args.output, overwrite=args.overwrite, inputs=[args.input])
-    args.output.mkdir(parents=True, exist_ok=True)  # an unusable output folder fails before any work
+    folder = claim(args.output, fit_owner(args.input), overwrite=args.overwrite, inputs=[args.input])
     grid = load_input(args.input)
     logging.getLogger("lasersurf").info(
         "%s: %d x %d grid, %d samples, %s, units %s",
         args.input, *grid.shape, grid.valid_count, "periodic" if grid.periodic else "open", grid.units,
     )
+    check_mesh_step(grid, args.mesh_step)
+    if args.poisson:
+        check_grid_poisson(grid)
+    folder.prepare()  # after every check: nothing is written before
     poisson = write_grid_poisson(args.output, grid) if args.poisson else None
     _, report = fit_grid(
         grid, args.output, input_path=args.input, options=options, mesh_format=args.mesh_format,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
-from lasersurf.output_folder import claim_output_folder
+from lasersurf.output_folder import claim
 from lasersurf.merging import MergeInputError, merge_scans
 from lasersurf.triangulation.registration import RegistrationOptions
 
@@ -63,8 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if len(args.scans) < 2:
         raise MergeInputError(f"expected two or more SCAN folders to merge, got {len(args.scans)}")
-    claim_output_folder(args.output, overwrite=args.overwrite, inputs=args.scans)
+    folder = claim(args.output, None, overwrite=args.overwrite, inputs=args.scans)
     options = RegistrationOptions(voxel=args.voxel, seed=args.seed)
+    folder.prepare()
     report = merge_scans(args.scans, args.output, options=options, poisson=args.poisson,
                          poisson_depth=args.poisson_depth)
     worst = max(r["rms_mm"] for r in report["merge"]["registrations"])

@@ -15,7 +15,7 @@ from lasersurf.triangulation.rig import RigModel
 def add_output_options(parser: argparse.ArgumentParser) -> None:
     """``-o OUTDIR`` and ``--overwrite`` (see :mod:`lasersurf.output_folder`)."""
     parser.add_argument("-o", "--output", metavar="OUTDIR", required=True, type=Path,
-                        help="output folder (new or empty, or give --overwrite)")
+                        help="output folder: new, empty, or its own outputs (else give --overwrite)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the outputs of a previous run in OUTDIR (its inputs there are kept)")
 

@@ -8,7 +8,6 @@ from pathlib import Path
 from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, log_summary, rig_from
 from lasersurf.config import load_config
-from lasersurf.output_folder import claim_output_folder
 
 EPILOG = """examples:
   lasersurf replay out/scan/session -o out/replay        # the options the scan was processed with
@@ -34,9 +33,8 @@ def run(args: argparse.Namespace) -> int:
     from lasersurf.scanning import replay_into  # late: the stages load when it runs
 
     config = load_config(args.config) if args.config is not None else None
-    rig = rig_from(args.calibration, required=False)
-    claim_output_folder(args.output, overwrite=args.overwrite, session=args.session,
-                        inputs=[args.session, args.config, args.calibration])
-    report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args), rig=rig)
+    report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args),
+                         rig=rig_from(args.calibration, required=False), overwrite=args.overwrite,
+                         inputs=[args.config, args.calibration])
     log_summary(report, args.output)
     return 0

@@ -7,7 +7,6 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_config_options, config_from_args, log_summary, rig_from
-from lasersurf.output_folder import claim_output_folder
 
 EPILOG = """examples:
   lasersurf scan --simulate -o out/scan                          # built-in vase, simulated Ciclop
@@ -66,15 +65,12 @@ def run(args: argparse.Namespace) -> int:
             "simulation", object=args.object, object_size_mm=args.object_size, noise=args.noise, seed=args.seed,
             preset=args.preset,
         )
-        claim_output_folder(args.output, overwrite=args.overwrite, session=args.resume,
-                            inputs=[args.resume, args.config, args.object])
         report = simulated_scan(config, args.output, resume=args.resume, confirm_reset=args.confirm_reset,
-                                progress=None if not args.quiet else False)
+                                progress=None if not args.quiet else False, overwrite=args.overwrite,
+                                inputs=[args.config, args.object])
     else:
-        rig = rig_from(args.calibration, required=True)
-        claim_output_folder(args.output, overwrite=args.overwrite, session=args.resume,
-                            inputs=[args.resume, args.config, args.calibration])
-        report = real_scan(config, args.output, rig=rig, resume=args.resume,
-                           confirm_reset=args.confirm_reset, progress=None if not args.quiet else False)
+        report = real_scan(config, args.output, rig=rig_from(args.calibration, required=True), resume=args.resume,
+                           confirm_reset=args.confirm_reset, progress=None if not args.quiet else False,
+                           overwrite=args.overwrite, inputs=[args.config, args.calibration])
     log_summary(report, args.output)
     return 0

@@ -302,8 +302,9 @@ class LiveService:
         if reader.complete:
             raise ServiceError(f"{name}: the scan finished successfully; nothing to resume")
         confirm = _get(body, "confirm_reset", bool, default=False)
-        job = self._new_job("resume", name, outdir, session, self.config)
-        self._run(job, lambda: self._scan(job, self.config, resume=session, confirm_reset=confirm))
+        config = self.config.override("plan", **reader.plan.to_dict())  # the scan's own plan (a resume checks it)
+        job = self._new_job("resume", name, outdir, session, config)
+        self._run(job, lambda: self._scan(job, config, resume=session, confirm_reset=confirm))
         return job.to_dict()
 
     def replay(self, body: Mapping[str, Any]) -> dict[str, Any]:

@@ -46,6 +46,8 @@ def assert_same_outputs(expected: Path, got: Path) -> None:
     for name in names:
         if name == "report.json":  # names the files it describes, in its own folder
             a, b = (json.loads((d / name).read_text().replace(str(d), "OUTDIR")) for d in (expected, got))
+            for report in (a, b):  # the scan's uid (of a new recording: its own, as in the journal)
+                report.get("scan", {}).pop("uid", None)
             assert strip_seconds(a) == strip_seconds(b)
         elif name == "session/session.jsonl":  # a new recording: its own uid and wall-clock start and stop
             assert journal(expected / name) == journal(got / name)
