@@ -271,7 +271,7 @@ def from_dict(kind: str, data: Mapping[str, Any], *, where: str = "<document>") 
     where : str
         File and line, for messages.
     """
-    cls = KINDS.get(kind)
+    cls = KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise SessionFormatError(f"{where}: document name: expected one of {sorted(KINDS)}, got {kind!r}")
     return load(cls, data, source=where, section=kind, error=SessionFormatError, skip=_IN_MEMORY)

@@ -182,7 +182,7 @@ _NPZ_ITEMS = {"points": 3 * MAX_GRID_SAMPLES, "angles": MAX_GRID_SAMPLES, "heigh
 def _read_npz(path: Path, units: str | None) -> Grid:
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError) as exc:  # a zip version 6.4
         raise GridFileError(f"{path}: not a readable .npz (zip) archive: {exc}") from exc
     with archive:
         size = path.stat().st_size
