@@ -133,10 +133,15 @@ def reestablish_origin(board: Board, probe: BoardProbe, candidates: Sequence[flo
 
 
 def check_resumable(reader: SessionReader) -> None:
-    """Raise :class:`ResumeError` if the session finished successfully (saying how to remake its outputs)."""
+    """Raise :class:`ResumeError` if nothing is left to capture (saying how to make the outputs)."""
     if reader.complete:
         raise ResumeError(f"{reader.directory}: the scan finished successfully; nothing to resume (if its outputs "
                           f"are missing, make them from the recording: lasersurf replay {reader.directory} -o OUTDIR)")
+    if reader.first_incomplete_step() == reader.plan.step_count:  # a fault after the last capture
+        why = reader.stop.reason if reader.stop is not None else "no stop document"
+        raise ResumeError(f"{reader.directory}: every capture of the scan is recorded (it ended after the last one: "
+                          f"{why}); nothing to resume: make the outputs from the recording: lasersurf replay "
+                          f"{reader.directory} -o OUTDIR")
 
 
 def resume_scan(session: str | Path, *, board: Board, camera: Camera, clock: Clock,

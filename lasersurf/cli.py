@@ -130,8 +130,8 @@ def failure(exc: BaseException, command: str, argv: Sequence[str]) -> int | None
         print(f"lasersurf {command}: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
     if scanning is not None and isinstance(exc, scanning.ScanFailedError):
-        print(f"lasersurf {command}: {exc}; continue it with: {resume_command(argv, exc.session)}",
-              file=sys.stderr)
+        hint = f"; continue it with: {resume_command(argv, exc.session)}" if exc.resumable else ""
+        print(f"lasersurf {command}: {exc}{hint}", file=sys.stderr)
         return EXIT_FAILED
     if isinstance(exc, OSError):  # a file or device the user named: missing, unwritable, disk full
         where = f": {exc.filename}" if exc.filename else ""

@@ -17,7 +17,7 @@ import numpy as np
 import open3d as o3d
 
 from lasersurf.acquisition.board import STEPS_PER_REV
-from lasersurf.acquisition.documents import Document, DocumentRouter, Event, Start, Stop
+from lasersurf.acquisition.documents import Document, DocumentRouter, Event, SessionError, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.acquisition.resume import check_resumable, resume_scan
 from lasersurf.acquisition.runner import ScanError, ScanResult, ScanRunner, TerminatedError
@@ -274,11 +274,24 @@ class ScanFailedError(Exception):
     ----------
     session : Path
         The session directory to resume.
+    resumable : bool
+        False when every capture is recorded (the fault came after the last): ``replay`` makes the
+        outputs, the message says so.
     """
 
-    def __init__(self, message: str, *, session: Path) -> None:
+    def __init__(self, message: str, *, session: Path, resumable: bool = True) -> None:
         super().__init__(message)
         self.session = session
+        self.resumable = resumable
+
+
+def all_captured(session: Path) -> bool:
+    """Whether every capture of the plan is recorded in ``session`` (nothing is left to resume)."""
+    try:
+        reader = SessionReader(session)
+    except SessionError:
+        return False
+    return reader.first_incomplete_step() == reader.plan.step_count
 
 
 class ScanInterruptedError(KeyboardInterrupt):
@@ -294,6 +307,10 @@ def _run(execute: Callable[[], ScanResult], session: Path) -> dict[str, Any]:
     try:
         result = execute()
     except ScanError as exc:
+        if all_captured(session):  # a fault after the last capture (switching off, turning back)
+            raise ScanFailedError(f"scan failed after its last capture: {exc.result.stop.reason}; every capture is "
+                                  f"recorded in {session}; make the outputs with: lasersurf replay {session} -o "
+                                  f"{session.parent}", session=session, resumable=False) from exc
         raise ScanFailedError(f"scan failed: {exc.result.stop.reason}; the recording is kept in {session}",
                               session=session) from exc
     except KeyboardInterrupt as exc:
