@@ -10,6 +10,7 @@ so a scan runner that does not wait for the motion to end is caught.
 from __future__ import annotations
 
 import functools
+import operator
 from types import MappingProxyType
 
 import numpy as np
@@ -117,10 +118,10 @@ class SimulatedCamera:
         moving = any(s.moving for s in states) or len({s.angle_deg for s in states}) > 1
         changed = moving or len({frozenset(s.lasers_on) for s in states}) > 1
         if changed:
-            frames = (self.renderer.render_linear(s.angle_deg, s.lasers_on) for s in states[1:-1])
-            linear = functools.reduce(np.add, frames) / self.blur_samples
+            frames = (self.renderer.render_radiance(s.angle_deg, s.lasers_on) for s in states[1:-1])
+            linear = functools.reduce(operator.add, frames) / self.blur_samples
         else:
-            linear = self.renderer.render_linear(states[0].angle_deg, states[0].lasers_on)
+            linear = self.renderer.render_radiance(states[0].angle_deg, states[0].lasers_on)
         scale = float(self._settings.gain) * exposure
         image = self.renderer.expose(linear, self.rng, exposure=scale)
         mid = states[1 + self.blur_samples // 2]

@@ -10,7 +10,10 @@ rays turned into the object frame (so the scene itself never has to be rebuilt).
 Shading: ambient light times albedo (with a mild view-dependent term), plus per laser a Gaussian
 sheet profile across the laser's centre plane, Lambert's cosine toward the laser source and a shadow
 ray toward it; shadow rays are cast only for points within 4 sigma of a sheet. Then exposure, blur,
-sensor noise, saturation, BGR ``uint8``.
+sensor noise, saturation, BGR ``uint8``. A frame's light is kept as two layers (:class:`Radiance`:
+ambient and laser) until it is exposed, so the webcam effects (:mod:`lasersurf.simulators.webcam`,
+``SimParams.effects``: speckle, specular glints, scatter, room-light flicker, drift, crosstalk,
+blooming, Bayer mosaic, shot noise, MJPEG) can act on the right one.
 
 Sensor noise is read from a bank of seeded Gaussian samples (twice the image size, drawn once per
 renderer from ``SimParams.noise_seed``) at an offset and sign drawn from the caller's ``rng`` per
@@ -31,12 +34,22 @@ import open3d as o3d
 from lasersurf.simulators.errors import SimulatorError
 from lasersurf.simulators.scene import Albedo, PlacedSurface, Scene, sample_bilinear
 from lasersurf.simulators.simrig import SimulatedRig
+from lasersurf.simulators.webcam import bayer_mosaic, bloom, demosaic, jpeg_roundtrip, wide_blur
 from lasersurf.triangulation.rig import CameraModel, rotation_about_z
 
 SHEET_REACH = 4.0
 """Pixels farther than this many sheet sigmas from a laser's centre plane get no laser light."""
 
 _MISS = 0xFFFFFFFF
+
+ROOM_LAMP = (0.3, -0.8, -0.5)
+"""Direction from the scene toward the room lamp, camera frame (above and in front of the scanner)."""
+
+LAMP_STRENGTH = 3.0
+"""Peak of a glossy surface's lamp highlight per unit gloss, in units of the ambient light."""
+
+FULL_SCALE = 255.0
+"""Digital numbers at which the sensor saturates."""
 
 
 class RenderError(SimulatorError, ValueError):
@@ -108,6 +121,23 @@ class _Placed:
     triangles: np.ndarray
     local_normals: np.ndarray | None  # (V, 3) vertex normals in the local frame, None: flat
     albedo: Albedo
+    gloss: float
+    shininess: float
+
+
+@dataclass(frozen=True, eq=False)
+class Radiance:
+    """The light of one frame before exposure: (H, W, 3) float32 BGR layers, digital numbers at
+    the nominal exposure. ``ambient + laser`` is :meth:`Renderer.render_linear`."""
+
+    ambient: np.ndarray
+    laser: np.ndarray
+
+    def __add__(self, other: Radiance) -> Radiance:
+        return Radiance(self.ambient + other.ambient, self.laser + other.laser)
+
+    def __truediv__(self, k: float) -> Radiance:
+        return Radiance(self.ambient / np.float32(k), self.laser / np.float32(k))
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +208,8 @@ class Renderer:
             ids.append(-1)
         ids[gid] = len(self._placed)
         self._placed.append(
-            _Placed(s.name, placed.on_turntable, (r, t), verts, s.triangles, s.vertex_normals.astype(np.float32) if s.smooth else None, s.albedo)
+            _Placed(s.name, placed.on_turntable, (r, t), verts, s.triangles, s.vertex_normals.astype(np.float32) if s.smooth else None,
+                    s.albedo, float(s.gloss), float(s.shininess))
         )
 
     def _frame_of(self, angle_deg: float, rotating: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -236,9 +267,33 @@ class Renderer:
             albedo[s] = p.albedo(local)
         return point, normal, albedo
 
+    def _ambient_level(self) -> float:
+        """Ambient light on a white surface: the steady part and the room light, DN."""
+        return self.sim.params.ambient + self.sim.params.effects.room_light
+
+    def _specular(self, hits: _Hits, sel: np.ndarray | slice, to_light: np.ndarray) -> np.ndarray | None:
+        """Phong term ``gloss * max(0, R.V)^shininess`` of light from unit directions ``to_light``
+        (M, 3) on the selected hits (None where no surface is glossy)."""
+        gloss = np.array([p.gloss for p in self._placed] + [0.0])[hits.surface[sel]]
+        if not gloss.any():
+            return None
+        shininess = np.array([p.shininess for p in self._placed] + [1.0])[hits.surface[sel]]
+        n = hits.normal[sel]
+        pts = hits.point[sel]
+        view = -pts / np.linalg.norm(pts, axis=1, keepdims=True)
+        refl = 2.0 * np.einsum("ij,ij->i", n, to_light)[:, None] * n - to_light
+        cos = np.clip(np.einsum("ij,ij->i", refl, view), 0.0, 1.0)
+        return (gloss * cos**shininess).astype(np.float32)
+
     def _shade_ambient(self, hits: _Hits, dirs: np.ndarray) -> np.ndarray:
+        level = self._ambient_level()
         cosv = np.abs(np.einsum("ij,ij->i", hits.normal, dirs)).astype(np.float32)
-        return hits.albedo * (self.sim.params.ambient * (0.6 + 0.4 * cosv))[:, None]
+        shade = hits.albedo * (level * (0.6 + 0.4 * cosv))[:, None]
+        lamp = np.asarray(ROOM_LAMP, dtype=np.float64)
+        spec = self._specular(hits, slice(None), np.broadcast_to(lamp / np.linalg.norm(lamp), hits.point.shape))
+        if spec is not None:
+            shade += (np.float32(LAMP_STRENGTH * level) * spec)[:, None]
+        return shade
 
     def _nearest(self, angle_deg: float, dirs: np.ndarray, *, rotating: bool = True) -> _Hits:
         """Composite hits of camera-origin rays (index = position in ``dirs``).
@@ -393,10 +448,53 @@ class Renderer:
         if shadow_rotating:
             blocked |= self._occluded(True, angle_deg, pts, np.array(src.position))
         near, pts, lam = near[~blocked], pts[~blocked], lam[~blocked]
+        fx = self.sim.params.effects
         g = np.exp(-0.5 * (s[near] / sigma) ** 2)
-        weight = (src.power * g * lam).astype(np.float32)
-        contrib = hits.albedo[near] * weight[:, None] * np.asarray(src.color, dtype=np.float32)
+        weight = (src.power * fx.laser_power * g * lam).astype(np.float32)
+        colour = np.asarray(src.color, dtype=np.float32)
+        contrib = hits.albedo[near] * weight[:, None] * colour
+        to_src = np.array(src.position) - pts
+        spec = self._specular(hits, near, to_src / np.linalg.norm(to_src, axis=1, keepdims=True))
+        if spec is not None:  # the glint keeps the laser's colour
+            contrib += ((src.power * fx.laser_power * g).astype(np.float32) * spec)[:, None] * colour
+        if fx.speckle > 0 and len(near):
+            # a fixed pattern per capture geometry: seeded by the laser and the table angle
+            key = int(round(angle_deg * 1e4)) % (1 << 32)
+            gen = np.random.default_rng([self.sim.params.noise_seed, index, key, int(shadow_rotating)])
+            shape = 1.0 / fx.speckle**2
+            contrib *= gen.gamma(shape, 1.0 / shape, len(near)).astype(np.float32)[:, None]
         return hits.index[near], contrib, pts
+
+    def render_radiance(self, angle_deg: float, lasers_on: Iterable[int] = ()) -> Radiance:
+        """Noise-free light of one frame as its ambient and laser layers (see :class:`Radiance`).
+
+        The laser layer holds the lasers' diffuse light, their specular glints and speckle, and
+        the scattered halo (``SimParams.effects``).
+        """
+        lasers = sorted(set(lasers_on))
+        for index in lasers:
+            self.sim.rig.laser(index)  # raises for an unknown laser
+        img = self._static_ambient.copy()
+        rot = self._rotating_hits(angle_deg)
+        if len(rot.index):
+            self._antialias(angle_deg, rot)
+            img[rot.index] = self._shade_ambient(rot, self._dirs[rot.index])
+        covered = np.zeros(self._n, bool)
+        covered[rot.index] = True
+        laser = np.zeros_like(img)
+        for index in lasers:
+            sidx, scontrib, spts = self._static_laser[index]
+            keep = ~covered[sidx]
+            if self._has_rotating:
+                keep &= ~self._occluded(True, angle_deg, spts, np.array(self.sim.params.source(index).position))
+            laser[sidx[keep]] += scontrib[keep]
+            ridx, rcontrib, _ = self._laser_light(index, angle_deg, rot, shadow_rotating=True)
+            laser[ridx] += rcontrib
+        layer: np.ndarray = laser.reshape(self._h, self._w, 3)
+        fx = self.sim.params.effects
+        if fx.scatter > 0 and lasers:
+            layer = layer * np.float32(1.0 - fx.scatter) + wide_blur(layer, fx.scatter_sigma) * np.float32(fx.scatter)
+        return Radiance(img.reshape(self._h, self._w, 3), layer)
 
     def render_linear(self, angle_deg: float, lasers_on: Iterable[int] = ()) -> np.ndarray:
         """Noise-free linear radiance of one frame, in digital numbers at the nominal exposure.
@@ -411,39 +509,27 @@ class Renderer:
         Returns
         -------
         (H, W, 3) float32
-            BGR, not clipped.
+            BGR, not clipped: the sum of :meth:`render_radiance`'s layers.
         """
-        lasers = sorted(set(lasers_on))
-        for index in lasers:
-            self.sim.rig.laser(index)  # raises for an unknown laser
-        img = self._static_ambient.copy()
-        rot = self._rotating_hits(angle_deg)
-        if len(rot.index):
-            self._antialias(angle_deg, rot)
-            img[rot.index] = self._shade_ambient(rot, self._dirs[rot.index])
-        covered = np.zeros(self._n, bool)
-        covered[rot.index] = True
-        for index in lasers:
-            sidx, scontrib, spts = self._static_laser[index]
-            keep = ~covered[sidx]
-            if self._has_rotating:
-                keep &= ~self._occluded(True, angle_deg, spts, np.array(self.sim.params.source(index).position))
-            img[sidx[keep]] += scontrib[keep]
-            ridx, rcontrib, _ = self._laser_light(index, angle_deg, rot, shadow_rotating=True)
-            img[ridx] += rcontrib
-        return img.reshape(self._h, self._w, 3)
+        r = self.render_radiance(angle_deg, lasers_on)
+        return r.ambient + r.laser
 
-    def expose(self, linear: np.ndarray, rng: int | np.random.Generator | None = None, *,
+    def expose(self, linear: np.ndarray | Radiance, rng: int | np.random.Generator | None = None, *,
                exposure: float | None = None) -> np.ndarray:
         """Turn linear radiance into a camera frame: exposure scale, blur, noise, saturation.
 
+        With webcam effects (``SimParams.effects``) also, in this order: drift of the brightness,
+        room-light flicker on the ambient layer (rolling shutter), crosstalk, blooming above full
+        scale, the Bayer mosaic, shot noise, demosaicing and MJPEG.
+
         Parameters
         ----------
-        linear : (H, W, 3) float32
-            From :meth:`render_linear` (modified in place).
+        linear : (H, W, 3) float32 or Radiance
+            From :meth:`render_linear` (modified in place) or :meth:`render_radiance`; an array is
+            all ambient light (for flicker: a frame with the lasers off).
         rng : int or Generator, optional
-            Seed or generator of the sensor noise; required when the rig has sensor noise (a
-            simulated frame is always reproducible).
+            Seed or generator of the sensor noise (and of the drift and flicker phase); required
+            when the rig has any of them (a simulated frame is always reproducible).
         exposure : float, optional
             Exposure time, s; brightness scales with it relative to ``SimParams.exposure``.
 
@@ -453,7 +539,9 @@ class Renderer:
             BGR.
         """
         p = self.sim.params
-        img = linear
+        if p.effects.active:
+            return self._expose_webcam(linear, rng, exposure)
+        img = linear.ambient + linear.laser if isinstance(linear, Radiance) else linear
         if exposure is not None and exposure != p.exposure:
             img *= np.float32(exposure / p.exposure)
         if p.blur_sigma > 0:
@@ -465,7 +553,7 @@ class Renderer:
             flat = img.reshape(-1)
             bank = self._bank()
             start = int(rng.integers(0, len(bank) - flat.size + 1))
-            chunk = bank[start : start + flat.size]
+            chunk = bank[start : start + flat.size] * np.float32(p.noise_sigma)
             if rng.integers(0, 2):
                 flat += chunk
             else:
@@ -474,18 +562,62 @@ class Renderer:
         img += np.float32(0.5)
         return img.astype(np.uint8)
 
+    def _expose_webcam(self, linear: np.ndarray | Radiance, rng: int | np.random.Generator | None,
+                       exposure: float | None) -> np.ndarray:
+        p = self.sim.params
+        fx = p.effects
+        if (p.noise_sigma > 0 or fx.shot_noise > 0 or fx.drift > 0 or fx.flickers) and rng is None:
+            raise RenderError("rng: the rig has sensor noise, drift or flicker, so expose() needs a seed or a numpy Generator")
+        gen = np.random.default_rng(rng)
+        ambient, laser = (linear.ambient, linear.laser) if isinstance(linear, Radiance) else (linear, None)
+        time = p.exposure if exposure is None else exposure
+        scale = time / p.exposure
+        if fx.drift > 0:
+            scale *= 1.0 + fx.drift * float(np.clip(gen.standard_normal(), -3.0, 3.0))
+        if fx.flickers:
+            lines = self._w if fx.shutter_lines == "columns" else self._h
+            factor = fx.flicker_factor(lines, time, float(gen.uniform(0.0, 2.0 * np.pi)))
+            room = fx.room_light / self._ambient_level()
+            k = np.float32(1.0 - room) + np.float32(room) * factor
+            ambient = ambient * (k[None, :, None] if fx.shutter_lines == "columns" else k[:, None, None])
+        img = ambient + laser if laser is not None else ambient.copy()
+        img *= np.float32(scale)
+        if fx.crosstalk > 0:
+            red = img[..., 2].copy()
+            img[..., 1] += np.float32(fx.crosstalk) * red
+            img[..., 0] += np.float32(0.5 * fx.crosstalk) * red
+        blur = float(np.hypot(p.blur_sigma, fx.blur_sigma))
+        if blur > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur)
+        if fx.bloom > 0:
+            bloom(img, level=FULL_SCALE, fraction=fx.bloom, sigma=fx.bloom_sigma)
+        sensor = bayer_mosaic(img) if fx.bayer else img
+        if p.noise_sigma > 0 or fx.shot_noise > 0:
+            flat = sensor.reshape(-1)
+            bank = self._bank()
+            start = int(gen.integers(0, len(bank) - flat.size + 1))
+            std = np.sqrt(np.float32(p.noise_sigma**2) + np.float32(fx.shot_noise) * np.maximum(flat, np.float32(0.0)))
+            flat += bank[start : start + flat.size] * std
+        np.clip(sensor, 0.0, FULL_SCALE, out=sensor)
+        sensor += np.float32(0.5)
+        out = sensor.astype(np.uint8)
+        if fx.bayer:
+            out = demosaic(out)
+        if fx.jpeg_quality is not None:
+            out = jpeg_roundtrip(out, fx.jpeg_quality)
+        return out
+
     def _bank(self) -> np.ndarray:
+        """Seeded standard-normal samples, twice as many as a frame has values (drawn once)."""
         if self._noise_bank is None:
             gen = np.random.default_rng(self.sim.params.noise_seed)
-            bank = gen.standard_normal(2 * self._n * 3, dtype=np.float32)
-            bank *= np.float32(self.sim.params.noise_sigma)
-            self._noise_bank = bank
+            self._noise_bank = gen.standard_normal(2 * self._n * 3, dtype=np.float32)
         return self._noise_bank
 
     def render(self, angle_deg: float, lasers_on: Iterable[int] = (),
                rng: int | np.random.Generator | None = None) -> np.ndarray:
-        """One camera frame: (H, W, 3) uint8 BGR (see :meth:`render_linear` and :meth:`expose`)."""
-        return self.expose(self.render_linear(angle_deg, lasers_on), rng)
+        """One camera frame: (H, W, 3) uint8 BGR (see :meth:`render_radiance` and :meth:`expose`)."""
+        return self.expose(self.render_radiance(angle_deg, lasers_on), rng)
 
     # ------------------------------------------------------------------ ground truth
     def object_mesh(self, angle_deg: float = 0.0) -> o3d.geometry.TriangleMesh:

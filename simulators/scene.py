@@ -20,6 +20,7 @@ import numpy as np
 import open3d as o3d
 
 from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.webcam import WebcamEffects
 from lasersurf.triangulation.rig import rotation_about_z
 
 
@@ -62,6 +63,36 @@ class CheckerAlbedo:
         wave = np.sin(p[:, 0]) * np.sin(p[:, 1]) * np.sin(p[:, 2])
         shade = 1.0 - self.amplitude * (0.5 + 0.5 * wave)
         return shade[:, None] * np.asarray(self.color, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class PatchAlbedo:
+    """Piecewise-constant colour patches: a printed or painted object (the ``texture`` effect).
+
+    Space is cut into cubes of ``cell`` mm (object frame); each cube takes one colour of
+    ``palette``, picked by a hash of its integer coordinates and ``seed``, so patch borders are
+    sharp and cross the laser line at every angle.
+    """
+
+    cell: float = 14.0
+    palette: tuple[tuple[float, float, float], ...] = (
+        (0.82, 0.82, 0.82),  # white
+        (0.06, 0.06, 0.07),  # black
+        (0.12, 0.14, 0.72),  # red
+        (0.14, 0.55, 0.12),  # green
+        (0.66, 0.34, 0.10),  # blue
+        (0.10, 0.72, 0.82),  # yellow
+        (0.34, 0.35, 0.36),  # grey
+        (0.60, 0.74, 0.80),  # cream
+    )
+    seed: int = 7
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        cells = np.floor(np.asarray(points, dtype=np.float64) / self.cell).astype(np.int64)
+        h = (cells[:, 0] * 73856093) ^ (cells[:, 1] * 19349663) ^ (cells[:, 2] * 83492791) ^ (self.seed * 2654435761)
+        h = (h ^ (h >> 13)) * 1274126177
+        index = np.mod(h ^ (h >> 16), len(self.palette))
+        return np.asarray(self.palette, dtype=np.float32)[index]
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +163,10 @@ class Surface:
     albedo : Albedo
     smooth : bool
         Interpolate vertex normals (curved surfaces) instead of flat face normals.
+    gloss : float
+        Specular reflectance (Phong), 0 for a matte surface.
+    shininess : float
+        Phong exponent of the highlight.
     """
 
     name: str
@@ -139,6 +174,8 @@ class Surface:
     triangles: np.ndarray
     albedo: Albedo = field(default_factory=UniformAlbedo)
     smooth: bool = True
+    gloss: float = 0.0
+    shininess: float = 20.0
 
     def __post_init__(self) -> None:
         v = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -322,7 +359,8 @@ SHAPES: dict[str, Callable[..., Surface]] = {
 }
 
 
-def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None = None) -> Surface:
+def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None = None, gloss: float = 0.0,
+                shininess: float = 20.0) -> Surface:
     """A built-in shape or a mesh file open3d reads, placed on the platform and scaled.
 
     Parameters
@@ -332,10 +370,14 @@ def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None 
         path.
     size : float
         Largest extent of the placed object, mm.
+    albedo : Albedo, optional
+        Instead of the shape's own.
+    gloss, shininess : float
+        Specular reflectance and Phong exponent (see :class:`Surface`).
     """
     if isinstance(shape, str) and shape in SHAPES:
         base = SHAPES[shape](albedo=albedo) if albedo is not None else SHAPES[shape]()
-        return Surface("object", _placed(base.vertices, size), base.triangles, base.albedo, base.smooth)
+        return Surface("object", _placed(base.vertices, size), base.triangles, base.albedo, base.smooth, gloss, shininess)
     path = Path(shape)
     if not path.is_file():
         raise SceneError(f"shape: expected one of {sorted(SHAPES)} or a mesh file, got {str(shape)!r}")
@@ -343,7 +385,14 @@ def make_object(shape: str | Path, size: float = 80.0, *, albedo: Albedo | None 
     if len(mesh.triangles) == 0:
         raise SceneError(f"{path}: open3d read no triangles from this file")
     v, t = _from_legacy(mesh)
-    return Surface("object", _placed(v, size), t, albedo or UniformAlbedo())
+    return Surface("object", _placed(v, size), t, albedo or UniformAlbedo(), gloss=gloss, shininess=shininess)
+
+
+def webcam_object(shape: str | Path, size: float, effects: WebcamEffects) -> Surface:
+    """:func:`make_object` with the effects' surface properties: colour patches (``texture``,
+    :class:`PatchAlbedo`) and gloss (``specular``)."""
+    albedo = PatchAlbedo() if effects.texture else None
+    return make_object(shape, size, albedo=albedo, gloss=effects.gloss, shininess=effects.shininess)
 
 
 def platform_disk(diameter: float = 200.0, thickness: float = 6.0, *, color: tuple[float, float, float] = (0.55, 0.55, 0.58)) -> Surface:

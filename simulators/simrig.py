@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from lasersurf.simulators.errors import SimulatorError
+from lasersurf.simulators.webcam import WebcamEffects
 from lasersurf.triangulation.rig import CameraModel, LaserPlane, PlatformPose, RigModel
 
 
@@ -63,6 +64,8 @@ class SimParams:
         Optical blur, Gaussian standard deviation in pixels (0: none).
     noise_seed : int
         Seed of the renderer's bank of Gaussian noise samples (see :class:`~lasersurf.simulators.renderer.Renderer`).
+    effects : WebcamEffects
+        What a cheap webcam adds (:mod:`lasersurf.simulators.webcam`; default none).
     """
 
     sources: tuple[LaserSource, ...]
@@ -72,6 +75,7 @@ class SimParams:
     noise_sigma: float = 2.0
     blur_sigma: float = 0.0
     noise_seed: int = 0
+    effects: WebcamEffects = WebcamEffects()
 
     def __post_init__(self) -> None:
         for key in ("sheet_sigma", "exposure"):
