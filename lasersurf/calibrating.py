@@ -273,10 +273,12 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
         if options.replay is not None or options.frames is not None:
             raise ConfigError("--simulate: renders its own views; do not give --replay or --frames with it")
         from lasersurf.simulators.simrig import ciclop, ciclop_small
+        from lasersurf.simulators.webcam import simulation_effects
 
         sim = ciclop() if config.simulation.preset == "ciclop" else ciclop_small()
         if config.simulation.noise == "none":
             sim = sim.with_params(noise_sigma=0.0)
+        sim = sim.with_params(effects=simulation_effects(config.simulation.noise, config.simulation.effects))
     base = options.camera_calibration
     if kind == "all" and base is not None:
         raise ConfigError("calibrate all: calibrates the camera itself; do not give --camera-calibration")
@@ -293,6 +295,7 @@ def calibrate(config: ScannerConfig, outdir: Path, options: CalibrateOptions) ->
         truth.mkdir(exist_ok=True)
         sim.rig.to_toml(truth / "rig.toml")
         report["simulation"] = {"preset": config.simulation.preset, "noise": config.simulation.noise,
+                                "effects": list(config.simulation.effects),
                                 "seed": config.simulation.seed}
 
     if kind in ("intrinsics", "all"):

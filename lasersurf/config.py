@@ -9,7 +9,7 @@ A file may hold any of these tables (defaults apply to the rest)::
     [crop]             triangulation.triangulate.Cylinder (diameter, height, z_min)
     [reconstruction]   heights, mask_to_crop
     [fit]              fitting.options.FitOptions
-    [simulation]       preset, object, object_size_mm, noise, seed
+    [simulation]       preset, object, object_size_mm, noise, effects, seed
     [output]           close (a watertight mesh), step (surface.step), poisson (mesh_poisson.ply), poisson_depth,
                        check (a known object's size and form: "sphere:25.4", "cylinder:30")
 
@@ -26,6 +26,7 @@ from typing import Any
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.fitting.options import FitOptions
 from lasersurf.loader import dump, limits, load
+from lasersurf.simulators.webcam import EFFECTS
 from lasersurf.toml_files import read_toml
 from lasersurf.triangulation.known_object import KnownObject
 from lasersurf.triangulation.laser_line import DetectionConfig
@@ -81,13 +82,23 @@ class OutputConfig:
             KnownObject.parse(self.check)  # a one-line error before any scan
 
 
+NOISES = ("default", "none", "webcam")
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     preset: str = field(default="ciclop", metadata=limits(choices=("ciclop", "ciclop_small")))
     object: str = "vase"
     object_size_mm: float = field(default=80.0, metadata=limits(5.0, 200.0))
-    noise: str = field(default="default", metadata=limits(choices=("default", "none")))
+    # default: Gaussian read noise; none: a noise-free camera; webcam: every effect of a cheap webcam
+    noise: str = field(default="default", metadata=limits(choices=NOISES))
+    # webcam effects on their own, on top of noise default or none (simulators/webcam.py)
+    effects: tuple[str, ...] = field(default=(), metadata=limits(choices=EFFECTS, distinct=True))
     seed: int = field(default=0, metadata=limits(0, 2**32 - 1))
+
+    def __post_init__(self) -> None:
+        if self.noise == "webcam" and self.effects:
+            raise ConfigError('effects: noise = "webcam" already has every effect; give effects with noise default or none')
 
 
 @dataclass(frozen=True)

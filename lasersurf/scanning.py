@@ -409,12 +409,14 @@ def open_simulated_scanner(config: ScannerConfig, *, connect: bool = True) -> An
     :class:`SimulatedScanner`)."""
     from lasersurf.simulators.rig_session import simulated_scanner
     from lasersurf.simulators.simrig import ciclop, ciclop_small
+    from lasersurf.simulators.webcam import simulation_effects
 
     sim = config.simulation
     rig = ciclop() if sim.preset == "ciclop" else ciclop_small()
     dialect = "fabscan" if config.board.dialect == "fabscan" else "horus"  # auto: horus-fw
     return simulated_scanner(
-        rig=rig, shape=sim.object, object_size=sim.object_size_mm, seed=sim.seed, noise=sim.noise == "default",
+        rig=rig, shape=sim.object, object_size=sim.object_size_mm, seed=sim.seed, noise=sim.noise != "none",
+        effects=simulation_effects(sim.noise, sim.effects),
         connect=connect, url=simulated_board_url(config.board.port), dialect=dialect,
     )
 
@@ -461,7 +463,7 @@ def scan_rig(
     if simulated is not None:
         sim = config.simulation
         part["simulated"] = {"preset": sim.preset, "object": sim.object, "object_size_mm": sim.object_size_mm,
-                             "noise": sim.noise, "seed": sim.seed, "board": simulated.dialect}
+                             "noise": sim.noise, "effects": list(sim.effects), "seed": sim.seed, "board": simulated.dialect}
     return finish(recon, outdir, config, scan=part, truth=truth)
 
 

@@ -35,8 +35,9 @@ from lasersurf.simulators.serial_handlers.protocol_sim import MockBoard
 
 DRIVERS: dict[str, type[Any]] = {"horus": HorusBoard, "fabscan": FabScanBoard}
 from lasersurf.simulators.renderer import Renderer
-from lasersurf.simulators.scene import Scene, make_object
+from lasersurf.simulators.scene import Scene, make_object, webcam_object
 from lasersurf.simulators.simrig import SimulatedRig, ciclop_small
+from lasersurf.simulators.webcam import WebcamEffects
 
 
 class SimulatedScannerError(SimulatorError, ValueError):
@@ -130,6 +131,7 @@ class SimulatedScanner:
 def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = None, shape: str = "sphere",
                       object_size: float = 50.0, renderer: Renderer | None = None, clock: Clock | None = None,
                       faults: Faults | None = None, url: str | None = None, seed: int = 0, noise: bool = True,
+                      effects: WebcamEffects | None = None,
                       connect: bool = True, poll_interval: float = 0.01, dialect: str = "horus",
                       auto_reset: bool = True, **board_options: Any) -> SimulatedScanner:
     """Assemble a simulated scanner.
@@ -157,6 +159,9 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
         Seed of the sensor noise.
     noise : bool
         False: no sensor noise (ignored with ``renderer``).
+    effects : WebcamEffects, optional
+        What a cheap webcam adds (:mod:`lasersurf.simulators.webcam`): on the rig's camera, and
+        the texture and gloss on the object built from ``shape`` (ignored with ``renderer``).
     connect : bool
         Run the board's handshake.
     poll_interval : float
@@ -173,8 +178,10 @@ def simulated_scanner(*, rig: SimulatedRig | None = None, scene: Scene | None = 
         sim = rig if rig is not None else ciclop_small()
         if not noise:
             sim = sim.with_params(noise_sigma=0.0)
+        if effects is not None:
+            sim = sim.with_params(effects=effects)
         if scene is None:
-            scene = Scene(object=make_object(shape, object_size))
+            scene = Scene(object=webcam_object(shape, object_size, effects) if effects is not None else make_object(shape, object_size))
         renderer = Renderer(scene, sim)
     elif rig is not None or scene is not None:
         raise SimulatedScannerError("renderer: give either a renderer or a rig/scene to build one, not both")

@@ -132,7 +132,8 @@ def replay_tasks(
 def simulate_tasks(
     config: ScannerConfig, *, objects: list[str], seeds: list[int], noises: list[str] | None = None,
 ) -> list[SimulateTask]:
-    """One task per object x noise x seed, named ``<object>-seed<N>`` (``-nonoise`` without sensor noise).
+    """One task per object x noise x seed, named ``<object>-seed<N>`` (``-nonoise`` without sensor
+    noise, ``-webcam`` with the webcam preset).
 
     Built-in shapes go by name; anything else is a mesh file, resolved to an absolute path (the
     workers read it).
@@ -144,7 +145,7 @@ def simulate_tasks(
         for noise in noises or [config.simulation.noise]:
             for seed in seeds:
                 task_config = config.override("simulation", object=obj, seed=seed, noise=noise)
-                suffix = "-nonoise" if task_config.simulation.noise == "none" else ""
+                suffix = {"none": "-nonoise", "webcam": "-webcam"}.get(task_config.simulation.noise, "")
                 tasks.append(SimulateTask(f"{stem}-seed{seed}{suffix}", task_config))
     _unique(tasks, what="objects", hint="give mesh files of different names")
     return tasks

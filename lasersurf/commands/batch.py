@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, config_from_args, rig_from
-from lasersurf.config import load_config
+from lasersurf.config import NOISES, load_config
 
 if TYPE_CHECKING:
     from lasersurf.batch.runner import BatchResult, ClusterOptions
@@ -25,7 +25,8 @@ EPILOG = """examples:
   lasersurf batch simulate --objects vase --seeds 1-100 --scheduler tcp://head:8786 -o /shared/sweep
 
 OUTDIR/<name>/ holds what `lasersurf replay` (or `scan --simulate`) writes; a session
-scans/mug/session is named mug, a simulated task <object>-seed<N> (-nonoise without sensor noise).
+scans/mug/session is named mug, a simulated task <object>-seed<N> (-nonoise without sensor noise, -webcam with
+the webcam preset).
 OUTDIR/batch.csv and batch.json: one row per task (status, frames, points, patches, max/RMS fit
 error, RMS/max distance to the true object for simulated scans, seconds, worker) and the mean and
 worst of each figure. A re-run skips the tasks whose report.json is there (--force redoes them).
@@ -61,8 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                           help="sphere, cylinder, torus, vase, box, animal, or mesh files open3d reads, comma-separated")
     simulate.add_argument("--seeds", type=seed_list, metavar="LIST",
                           help="noise seeds: 1-8, 1,3,5 or 1-4,9 (default: the configuration's seed)")
-    simulate.add_argument("--noise", type=noise_list, metavar="default,none",
-                          help="sensor noise, one or both of default and none (default: the configuration's)")
+    simulate.add_argument("--noise", type=noise_list, metavar="default,none,webcam",
+                          help="simulated camera, some of default, none and webcam (default: the configuration's)")
     simulate.add_argument("--object-size", type=float, metavar="MM", help="object size in mm")
     simulate.add_argument("--preset", choices=("ciclop", "ciclop_small"), help="simulated rig (960x1280 or 480x640)")
     simulate.set_defaults(func=run_simulate)
@@ -105,9 +106,9 @@ def seed_list(text: str) -> list[int]:
 
 def noise_list(text: str) -> list[str]:
     noises = name_list(text)
-    bad = [n for n in noises if n not in ("default", "none")]
+    bad = [n for n in noises if n not in NOISES]
     if bad:
-        raise argparse.ArgumentTypeError(f"expected default and/or none, got {', '.join(bad)}")
+        raise argparse.ArgumentTypeError(f"expected some of {', '.join(NOISES)}, got {', '.join(bad)}")
     return list(dict.fromkeys(noises))
 
 

@@ -9,8 +9,9 @@ from typing import Any
 
 from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrate
 from lasersurf.commands import HELP
-from lasersurf.commands.options import add_output_options
-from lasersurf.config import ConfigError, load_config
+from lasersurf.commands.options import add_output_options, effect_list
+from lasersurf.config import NOISES, ConfigError, load_config
+from lasersurf.simulators.webcam import EFFECTS
 
 EPILOG = """examples:
   lasersurf calibrate all --simulate -o out/calib                        # simulated Ciclop, true rig in ground_truth/
@@ -55,7 +56,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--replay", type=Path, metavar="SESSION", help="recalibrate from a recorded calibration session")
     sim = parser.add_argument_group("simulation (with --simulate)")
     sim.add_argument("--views", type=int, default=20, metavar="N", help="held views to render (intrinsics; default 20)")
-    sim.add_argument("--noise", choices=("default", "none"), help="sensor noise of the simulated camera")
+    sim.add_argument("--noise", choices=NOISES,
+                     help="simulated camera: default (read noise), none, or webcam (every effect of a cheap webcam)")
+    sim.add_argument("--effects", type=effect_list, metavar="NAME,...",
+                     help=f"webcam effects on their own, on top of --noise default or none: {', '.join(EFFECTS)}")
     sim.add_argument("--seed", type=int, help="seed of the simulated sensor noise and poses")
     sim.add_argument("--preset", choices=("ciclop", "ciclop_small"), help="simulated rig (960x1280 or 480x640)")
     parser.set_defaults(func=run)
@@ -64,7 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     config = config.override("board", port=args.port).override("camera", device=args.camera)
-    config = config.override("simulation", noise=args.noise, seed=args.seed, preset=args.preset)
+    config = config.override("simulation", noise=args.noise, seed=args.seed, preset=args.preset,
+                             effects=args.effects)
     if args.views < 1:
         raise ConfigError(f"--views: expected a positive number of views, got {args.views}")
     options = CalibrateOptions(

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Literal, overload
 
 from lasersurf.config import ConfigError, ScannerConfig, load_config
+from lasersurf.simulators.webcam import EFFECTS
 from lasersurf.triangulation.rig import RigModel
 
 
@@ -110,3 +111,12 @@ def log_summary(report: dict[str, Any], outdir: Path) -> None:
         logging.getLogger("lasersurf").info(check_line(report["check"]))
     if "warning" in report["fit"]:
         logging.getLogger("lasersurf").warning("warning: %s", report["fit"]["warning"])
+
+
+def effect_list(text: str) -> tuple[str, ...]:
+    """``jpeg,drift`` -> the webcam effects named (``--effects``)."""
+    names = tuple(dict.fromkeys(part.strip() for part in text.split(",")))
+    bad = [n for n in names if n not in EFFECTS]
+    if bad or not all(names):
+        raise argparse.ArgumentTypeError(f"expected comma-separated effects out of {','.join(EFFECTS)}, got {text!r}")
+    return names

@@ -6,7 +6,9 @@ import argparse
 from pathlib import Path
 
 from lasersurf.commands import HELP
-from lasersurf.commands.options import add_config_options, config_from_args, log_summary, rig_from
+from lasersurf.commands.options import add_config_options, config_from_args, effect_list, log_summary, rig_from
+from lasersurf.config import NOISES
+from lasersurf.simulators.webcam import EFFECTS
 
 EPILOG = """examples:
   lasersurf scan --simulate -o out/scan                          # built-in vase, simulated Ciclop
@@ -48,7 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sim = parser.add_argument_group("simulation (with --simulate)")
     sim.add_argument("--object", help="sphere, cylinder, torus, vase, box, animal, or a mesh file open3d reads")
     sim.add_argument("--object-size", type=float, metavar="MM", help="object size in mm")
-    sim.add_argument("--noise", choices=("default", "none"), help="sensor noise of the simulated camera")
+    sim.add_argument("--noise", choices=NOISES,
+                     help="simulated camera: default (read noise), none, or webcam (every effect of a cheap webcam)")
+    sim.add_argument("--effects", type=effect_list, metavar="NAME,...",
+                     help=f"webcam effects on their own, on top of --noise default or none: {', '.join(EFFECTS)}")
     sim.add_argument("--seed", type=int, help="seed of the simulated sensor noise")
     sim.add_argument("--preset", choices=("ciclop", "ciclop_small"), help="simulated rig (960x1280 or 480x640)")
     parser.set_defaults(func=run)
@@ -63,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.simulate:
         config = config.override(
             "simulation", object=args.object, object_size_mm=args.object_size, noise=args.noise, seed=args.seed,
-            preset=args.preset,
+            preset=args.preset, effects=args.effects,
         )
         report = simulated_scan(config, args.output, resume=args.resume, confirm_reset=args.confirm_reset,
                                 progress=None if not args.quiet else False, overwrite=args.overwrite,

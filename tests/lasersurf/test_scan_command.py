@@ -181,3 +181,16 @@ def test_reconstruction_takes_the_boards_motor_steps_from_the_start_document() -
                 board={"type": "HorusBoard", "steps_per_rev": 1600}, camera={}))
     assert recon.builder is not None and recon.builder.steps_per_rev == 1600
     assert recon.plan == ScanPlan(steps_per_revolution=30)
+
+
+def test_a_webcam_scan_records_its_camera_and_finds_the_object(tmp_path: Path) -> None:
+    code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "12", "--noise", "webcam",
+                 "-o", str(tmp_path / "webcam")])
+    assert code == 0
+    report = json.loads((tmp_path / "webcam" / "report.json").read_text())
+    assert report["scan"]["simulated"]["noise"] == "webcam" and report["scan"]["simulated"]["effects"] == []
+    assert len(o3d.io.read_point_cloud(str(tmp_path / "webcam" / "cloud.ply")).points) > 1000
+    code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "4", "--effects", "jpeg,drift",
+                 "-o", str(tmp_path / "two")])
+    report = json.loads((tmp_path / "two" / "report.json").read_text())
+    assert code == 0 and report["scan"]["simulated"]["effects"] == ["jpeg", "drift"]
