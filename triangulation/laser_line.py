@@ -9,7 +9,11 @@ the threshold only the above-threshold pixels are handled):
 2. Region of interest: a rectangle and/or a boolean mask (e.g. the laser plane's footprint in the
    crop cylinder, :func:`lasersurf.triangulation.triangulate.laser_mask`); everything outside is zeroed.
 3. Threshold: fixed (digital numbers) or automatic (Otsu on the difference image, never below the
-   fixed value). A 1 x 3 closing (done on the runs) bridges dropouts of up to two pixels.
+   fixed value), and with ``noise_factor`` also that many standard deviations of the pair's own noise
+   above the pair's own offset, both per background level (:func:`noise_thresholds`): a webcam's
+   photon noise grows with the brightness and its auto exposure changes the whole frame's
+   brightness between the two shots, so a fixed threshold floods on bright surfaces. A 1 x 3
+   closing (done on the runs) bridges dropouts of up to two pixels.
 4. Segments: the runs of above-threshold pixels of each row. Runs narrower than ``min_width`` or
    wider than ``max_width`` pixels are rejected (speckle, reflections, flooded rows).
 5. Choice: per row the segment with the largest summed intensity; where a row has several segments
@@ -22,6 +26,11 @@ the threshold only the above-threshold pixels are handled):
    (three-point parabola), ``com`` (windowed centre of mass of the intensity above threshold, as
    Horus). The default, ``gaussian``, was picked by the accuracy measured against the renderer's
    ground truth (see the triangulation note and ``tests/triangulation/test_laser_line.py``).
+7. Support: a peak without ``support`` peaks near it in the neighbouring rows is dropped (noise
+   and speckle that beat a weak line in their row; a line is continuous).
+
+Steps 3 (``noise_factor``) and 7 (``support``) are for a real webcam's frames; they are measured
+on the simulator's ``webcam`` preset against its exact lit points (``benchmarks/detection_truth.py``).
 
 The output per frame is a :class:`LineDetection`: rows, sub-pixel columns, a quality value (the
 peak's background-subtracted intensity) and the segment width.
@@ -40,6 +49,10 @@ from lasersurf.loader import check_fields, limits, load
 from lasersurf.triangulation.errors import TriangulationError
 
 CHANNELS = ("red", "cr", "max")
+SUPPORT_ROWS = 3
+"""Rows above and below a peak searched for the peaks that support it (``DetectionConfig.support``)."""
+SUPPORT_PX = 3.0
+"""Column distance per row apart within which a peak supports another, px."""
 METHODS = ("gaussian", "parabolic", "com")
 
 
@@ -60,6 +73,10 @@ class DetectionConfig:
         lower bound of the automatic threshold.
     otsu : bool
         Use Otsu's threshold of the difference image (never below ``threshold``).
+    noise_factor : float
+        With a background frame, the threshold is also at least this many standard deviations of
+        the noise above the offset of the difference, both measured on the frame pair per
+        background level (:func:`noise_thresholds`); 0: off.
     method : {"gaussian", "parabolic", "com"}
         Sub-pixel peak estimator.
     half_window : int
@@ -70,6 +87,10 @@ class DetectionConfig:
         Segments at least this fraction of a row's strongest compete on continuity.
     continuity_rows : int
         Half size of the window of neighbouring rows whose median column guides the choice.
+    support : int
+        A peak is kept only if at least this many peaks of the ``SUPPORT_ROWS`` rows above and
+        below lie near it (within ``SUPPORT_PX`` px per row apart): a line is continuous, noise
+        is not (0: keep every peak).
     roi : (int, int, int, int) or None
         ``(row0, row1, col0, col1)``: only rows ``row0 <= r < row1`` and columns ``col0 <= c < col1``.
     """
@@ -77,12 +98,14 @@ class DetectionConfig:
     channel: str = field(default="red", metadata=limits(choices=CHANNELS))
     threshold: float = field(default=12.0, metadata=limits(0))
     otsu: bool = False
+    noise_factor: float = field(default=0.0, metadata=limits(0))
     method: str = field(default="gaussian", metadata=limits(choices=METHODS))
     half_window: int = field(default=3, metadata=limits(1))
     min_width: int = field(default=2, metadata=limits(1))
     max_width: int = field(default=40, metadata=limits(1))
     ratio: float = field(default=0.25, metadata=limits(0, 1, lo_open=True))
     continuity_rows: int = field(default=5, metadata=limits(0))
+    support: int = field(default=0, metadata=limits(0, 2 * SUPPORT_ROWS))
     roi: tuple[int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
@@ -193,9 +216,11 @@ def _running_median(values: np.ndarray, half: int, at: np.ndarray | None = None)
     return np.where(count > 0, med, np.nan)
 
 
-def _subpixel(diff: np.ndarray, rows: np.ndarray, peak: np.ndarray, threshold: float, config: DetectionConfig,
+def _subpixel(diff: np.ndarray, rows: np.ndarray, peak: np.ndarray, threshold: float | np.ndarray, config: DetectionConfig,
               col0: int = 0, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel columns (in ``diff``'s columns) and validity for integer peaks ``(rows, peak)``.
+
+    ``threshold``: one value or one per peak (N,).
 
     ``diff`` may be a crop starting at image column ``col0`` of an image ``width`` columns wide:
     window samples outside the image are invalid, those outside the crop but inside the image 0.
@@ -209,6 +234,7 @@ def _subpixel(diff: np.ndarray, rows: np.ndarray, peak: np.ndarray, threshold: f
     vals = diff[rows[:, None], np.clip(cols, 0, w - 1)].astype(np.float64)
     vals[~inside | (cols < 0) | (cols >= w)] = 0.0
     x = offs[None, :].astype(np.float64)
+    threshold = np.asarray(threshold, dtype=np.float64).reshape(-1, 1) if np.ndim(threshold) else threshold
     if config.method == "com":
         wgt = np.clip(vals - threshold, 0.0, None)
         s = wgt.sum(axis=1)
@@ -268,13 +294,76 @@ def _channel_u8(frame: np.ndarray, channel: str) -> np.ndarray:
     return cv2.extractChannel(cv2.cvtColor(frame, cv2.COLOR_BGR2YCrCb), 1)
 
 
+def noise_thresholds(laser: np.ndarray, background: np.ndarray, factor: float, *, step: int = 3) -> np.ndarray:
+    """Threshold of the difference ``laser - background`` per background level: (256,) float, DN.
+
+    Two shots of one scene differ by noise that grows with the brightness (photon noise) and,
+    when the camera's exposure or gain drifts between them, by a global change proportional to
+    the brightness. Both are measured on the pair itself: the pixels of every ``step``-th row and
+    column are binned by their background level; per bin the median of the signed difference
+    (the offset) and its scaled median absolute deviation (the noise, robust to the few laser
+    pixels) are fitted by ``offset = c0 + c1 B`` and ``noise^2 = a + b B`` (least squares weighted
+    by the bins' counts; a, b >= 0). The threshold is ``offset + factor * noise``.
+
+    Parameters
+    ----------
+    laser, background : (h, w) uint8
+        One channel of the laser shot and of the laser-off shot.
+    factor : float
+        Standard deviations above the offset.
+    step : int
+        Subsampling of the statistics.
+    """
+    lv = laser[::step, ::step].ravel()
+    bv = background[::step, ::step].ravel()
+    edges = np.array([0, 8, 16, 24, 32, 48, 64, 80, 96, 128, 160, 192, 224, 250, 256])
+    which = np.searchsorted(edges, bv, side="right") - 1
+    order = np.argsort(which, kind="stable")
+    counts = np.bincount(which, minlength=len(edges) - 1)
+    d = lv.astype(np.int16)[order] - bv.astype(np.int16)[order]
+    b_sorted = bv[order]
+    centre, offset, spread, weight = [], [], [], []
+    start = 0
+    for count in counts:
+        if count >= 64:
+            seg = d[start : start + count]
+            med = float(np.median(seg))
+            centre.append(float(np.median(b_sorted[start : start + count])))
+            offset.append(med)
+            spread.append(1.4826 * float(np.median(np.abs(seg - med))))
+            weight.append(float(count))
+        start += count
+    level = np.arange(256.0)
+    if not weight:
+        return np.zeros(256)
+    x, w = np.array(centre), np.sqrt(np.array(weight))
+    off, var = np.array(offset), np.array(spread) ** 2
+    if len(x) >= 2 and np.ptp(x) > 0:
+        design = np.column_stack([np.ones_like(x), x]) * w[:, None]
+        c0, c1 = np.linalg.lstsq(design, off * w, rcond=None)[0]
+        a, b = np.linalg.lstsq(design, var * w, rcond=None)[0]
+        if a < 0 or b < 0:  # fit the constant or the slope alone
+            a, b = (0.0, max(float(np.sum(w * w * var * x) / np.sum(w * w * x * x)), 0.0)) if a < 0 else (float(np.average(var, weights=w * w)), 0.0)
+    else:
+        c0, c1 = float(np.average(off, weights=w * w)), 0.0
+        a, b = float(np.average(var, weights=w * w)), 0.0
+    return c0 + c1 * level + factor * np.sqrt(np.maximum(a + b * level, 0.0))
+
+
 def _difference_u8(frame: np.ndarray, background: np.ndarray | None, config: DetectionConfig, mask: np.ndarray | None,
-                   box: tuple[int, int, int, int]) -> np.ndarray:
-    """The background-subtracted channel inside ``box``, negatives clipped, ROI and mask applied, (h, w) uint8."""
+                   box: tuple[int, int, int, int], threshold: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """The background-subtracted channel inside ``box``, negatives clipped, ROI and mask applied, (h, w) uint8;
+    and, with ``noise_factor``, the threshold per pixel by its background level ((h, w) uint8, or None:
+    ``threshold`` everywhere)."""
     r0, r1, c0, c1 = box
     img = _channel_u8(frame[r0:r1, c0:c1], config.channel)
+    limit = None
     if background is not None:
-        img = cv2.subtract(img, _channel_u8(background[r0:r1, c0:c1], config.channel))
+        back = _channel_u8(background[r0:r1, c0:c1], config.channel)
+        if config.noise_factor > 0:
+            lut = np.floor(np.clip(np.maximum(noise_thresholds(img, back, config.noise_factor), threshold), 0, 255))
+            limit = cv2.LUT(back, lut.astype(np.uint8))
+        img = cv2.subtract(img, back)
     elif frame.ndim == 2:
         img = img.copy()
     if config.roi is not None:
@@ -285,7 +374,7 @@ def _difference_u8(frame: np.ndarray, background: np.ndarray | None, config: Det
     if mask is not None:
         m = mask[r0:r1, c0:c1]
         img = cv2.bitwise_and(img, img, mask=m.view(np.uint8) if m.dtype == bool else (m != 0).view(np.uint8))
-    return img
+    return img, limit
 
 
 def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, config: DetectionConfig | None = None,
@@ -319,10 +408,15 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     if box is None:
         return empty
     r0, _, c0, _ = box
-    diff = _difference_u8(frame, background, config, mask, box)
+    diff, limit = _difference_u8(frame, background, config, mask, box, float(config.threshold))
     thr = max(config.threshold, otsu_threshold(diff, zeros=h * w - diff.size)) if config.otsu else float(config.threshold)
+    if limit is not None:
+        limit = cv2.max(limit, np.full_like(limit, int(min(np.floor(thr), 255)))) if config.otsu else limit
+        thr = float(np.median(limit[::4, ::4]))  # reported: the typical threshold
+        on = cv2.compare(diff, limit, cv2.CMP_GT)
+    else:
+        _, on = cv2.threshold(diff, thr, 1, cv2.THRESH_BINARY)
     empty = LineDetection(empty.rows, empty.columns, empty.quality, empty.width, thr)
-    _, on = cv2.threshold(diff, thr, 1, cv2.THRESH_BINARY)
     nz = cv2.findNonZero(on)
     if nz is None:
         return empty
@@ -383,7 +477,24 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
             chosen[sr[win]] = win
     sel = chosen[chosen >= 0]
     rows = sr[sel]
-    col, ok = _subpixel(diff, rows, peak[sel], thr, config, c0, w)
+    level = limit[rows, peak[sel]].astype(np.float64) if limit is not None else thr
+    col, ok = _subpixel(diff, rows, peak[sel], level, config, c0, w)
     col = col + c0
     ok &= (col >= -0.5) & (col <= w - 0.5)
+    if config.support > 0:
+        ok[ok] = _supported(rows[ok], col[ok]) >= config.support
     return LineDetection((rows[ok] + r0).astype(np.int64), col[ok], peak_val[sel][ok], width[sel][ok].astype(np.int64), thr)
+
+
+def _supported(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """For peaks at increasing, distinct ``rows`` (N,): how many peaks within ``SUPPORT_ROWS`` rows
+    above and below lie within ``SUPPORT_PX`` px per row apart, (N,) int."""
+    count = np.zeros(len(rows), np.int64)
+    if len(rows) == 0:
+        return count
+    for off in range(1, SUPPORT_ROWS + 1):
+        for sign in (-1, 1):
+            want = rows + sign * off
+            idx = np.minimum(np.searchsorted(rows, want), len(rows) - 1)
+            count += (rows[idx] == want) & (np.abs(cols[idx] - cols) <= SUPPORT_PX * off)
+    return count

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lasersurf.simulators.line_score import score_line
 from lasersurf.simulators.renderer import LitPoints, Renderer
-from lasersurf.simulators.scene import Scene, vase
+from lasersurf.simulators.scene import Scene, vase, webcam_object
 from lasersurf.simulators.simrig import ciclop_small
-from lasersurf.triangulation.laser_line import DetectionConfig, DetectionError, detect_line
+from lasersurf.simulators.webcam import WEBCAM
+from lasersurf.triangulation.laser_line import DetectionConfig, DetectionError, detect_line, noise_thresholds
 
 
 def column_errors(det, truth: LitPoints) -> tuple[np.ndarray, float]:
@@ -130,3 +132,87 @@ def test_detection_tables_are_loaded_strictly(table: dict, message: str) -> None
         DetectionConfig.from_dict(table, source="f.toml")
     assert str(info.value).startswith(message)
 
+
+
+# ------------------------------------------------------------------ webcam-proof defaults (issue 15)
+
+BEFORE = DetectionConfig(noise_factor=0.0, support=0)  # a fixed 12 DN threshold
+TUNED = DetectionConfig(noise_factor=3.0, support=2)  # noise-adaptive threshold and continuity
+
+
+@pytest.fixture(scope="module")
+def webcam_vase() -> Renderer:
+    return Renderer(Scene(object=webcam_object("vase", 80.0, WEBCAM)), ciclop_small().with_params(effects=WEBCAM))
+
+
+def webcam_scores(renderer: Renderer, config: DetectionConfig) -> tuple[float, float]:
+    """Found fraction of truly lit rows and off-line fraction of peaks over 3 angles x 2 lasers."""
+    rng = np.random.default_rng(11)
+    found = lit = off = peaks = 0
+    for angle in (20.0, 140.0, 260.0):
+        background = renderer.render(angle, (), rng)
+        for laser in (1, 2):
+            det = detect_line(renderer.render(angle, {laser}, rng), background, config=config)
+            s = score_line(det.rows, det.columns, renderer.lit_points(angle, laser))
+            found, lit, off, peaks = found + s.found, lit + s.lit_rows, off + s.off_line, peaks + s.peaks
+    return found / lit, off / peaks
+
+
+def test_noise_threshold_and_support_keep_peaks_on_the_line_on_the_webcam_preset(webcam_vase: Renderer) -> None:
+    # the 480 x 640 rig: its line has fewer DN per pixel than the C270-sized one's, so fewer rows are found
+    found, off = webcam_scores(webcam_vase, TUNED)
+    found_before, off_before = webcam_scores(webcam_vase, BEFORE)
+    assert found >= 0.9 and off <= 0.01, (found, off)
+    assert off_before > 2 * off, (off_before, off)
+
+
+def test_noise_threshold_and_support_lose_nothing_on_the_plain_cameras(vase_scene) -> None:
+    for renderer in vase_scene:
+        new = webcam_scores(renderer, TUNED)
+        old = webcam_scores(renderer, BEFORE)
+        assert new[0] >= old[0] - 0.002 and new[1] <= old[1] + 1e-9, (new, old)
+
+
+def brightness_pair(gain: float, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A background with levels 20..180 down the rows, and the laser shot of it: every pixel
+    ``gain`` times brighter (auto exposure), photon noise, a vertical line at column 60.3."""
+    rng = np.random.default_rng(seed)
+    h, w = 200, 120
+    level = np.linspace(20.0, 180.0, h)[:, None] * np.ones((1, w))
+    noise = lambda x: x + rng.standard_normal(x.shape) * np.sqrt(4.0 + 0.1 * x)  # noqa: E731
+    line = 60.0 * np.exp(-0.5 * ((np.arange(w)[None, :] - 60.3) / 1.3) ** 2)
+    bg = np.clip(noise(level), 0, 255)
+    fr = np.clip(noise(level * gain) + line, 0, 255)
+    to_u8 = lambda x: np.repeat(np.round(x).astype(np.uint8)[..., None], 3, axis=2)  # noqa: E731
+    return to_u8(fr), to_u8(bg)
+
+
+def test_a_global_brightness_change_does_not_flood_the_noise_threshold() -> None:
+    frame, background = brightness_pair(1.1)  # auto exposure stepped by 10 % between the shots
+    det = detect_line(frame, background, config=TUNED)
+    assert len(det) >= 195 and np.abs(det.columns - 60.3).max() < 1.0
+    # a fixed 12 DN threshold floods where 10 % of the background exceeds it: wide runs, peaks off the line
+    before = detect_line(frame, background, config=BEFORE)
+    assert np.mean(np.abs(before.columns - 60.3) > 1.0) > 0.1 and np.median(before.width) > 2 * np.median(det.width)
+
+
+def test_noise_thresholds_recover_the_pairs_offset_and_noise() -> None:
+    rng = np.random.default_rng(4)
+    b = rng.integers(10, 240, (400, 400)).astype(np.float64)
+    sigma = np.sqrt(3.0 + 0.4 * b)
+    laser = np.clip(np.round(b * 1.05 + rng.standard_normal(b.shape) * sigma), 0, 255).astype(np.uint8)
+    back = np.clip(np.round(b), 0, 255).astype(np.uint8)
+    thr = noise_thresholds(laser, back, 4.0)
+    for level in (30, 100, 200):
+        assert thr[level] == pytest.approx(0.05 * level + 4.0 * np.sqrt(3.0 + 0.4 * level), rel=0.1), level
+
+
+def test_support_drops_isolated_peaks_and_keeps_the_line() -> None:
+    img = synthetic_line()
+    img[30] = 0
+    img[30, 4:9, 2] = (60, 150, 200, 150, 60)  # a speckle far from the line in a row where the line drops out
+    det = detect_line(img, config=DetectionConfig(support=2))
+    assert 30 not in det.rows and len(det) == 59
+    assert 30 in detect_line(img).rows
+    with pytest.raises(DetectionError, match="support"):
+        DetectionConfig(support=7)
