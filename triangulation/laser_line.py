@@ -9,7 +9,7 @@ the threshold only the above-threshold pixels are handled):
 2. Region of interest: a rectangle and/or a boolean mask (e.g. the laser plane's footprint in the
    crop cylinder, :func:`lasersurf.triangulation.triangulate.laser_mask`); everything outside is zeroed.
 3. Threshold: fixed (digital numbers) or automatic (Otsu on the difference image, never below the
-   fixed value), and with ``noise_factor`` also that many standard deviations of the pair's own noise
+   fixed value), and by default also ``noise_factor`` standard deviations of the pair's own noise
    above the pair's own offset, both per background level (:func:`noise_thresholds`): a webcam's
    photon noise grows with the brightness and its auto exposure changes the whole frame's
    brightness between the two shots, so a fixed threshold floods on bright surfaces. A 1 x 3
@@ -29,8 +29,9 @@ the threshold only the above-threshold pixels are handled):
 7. Support: a peak without ``support`` peaks near it in the neighbouring rows is dropped (noise
    and speckle that beat a weak line in their row; a line is continuous).
 
-Steps 3 (``noise_factor``) and 7 (``support``) are for a real webcam's frames; they are measured
-on the simulator's ``webcam`` preset against its exact lit points (``benchmarks/detection_truth.py``).
+The defaults of steps 3 (``noise_factor`` 4) and 7 (``support`` 2) were chosen on the simulator's
+``webcam`` preset against its exact lit points (``docs/detection.md``, ``benchmarks/detection_truth.py``);
+``noise_factor = 0, support = 0`` is the detector as it was before.
 
 The output per frame is a :class:`LineDetection`: rows, sub-pixel columns, a quality value (the
 peak's background-subtracted intensity) and the segment width.
@@ -98,14 +99,14 @@ class DetectionConfig:
     channel: str = field(default="red", metadata=limits(choices=CHANNELS))
     threshold: float = field(default=12.0, metadata=limits(0))
     otsu: bool = False
-    noise_factor: float = field(default=0.0, metadata=limits(0))
+    noise_factor: float = field(default=4.0, metadata=limits(0))
     method: str = field(default="gaussian", metadata=limits(choices=METHODS))
     half_window: int = field(default=3, metadata=limits(1))
     min_width: int = field(default=2, metadata=limits(1))
     max_width: int = field(default=40, metadata=limits(1))
     ratio: float = field(default=0.25, metadata=limits(0, 1, lo_open=True))
     continuity_rows: int = field(default=5, metadata=limits(0))
-    support: int = field(default=0, metadata=limits(0, 2 * SUPPORT_ROWS))
+    support: int = field(default=2, metadata=limits(0, 2 * SUPPORT_ROWS))
     roi: tuple[int, int, int, int] | None = None
 
     def __post_init__(self) -> None:
@@ -412,7 +413,7 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     thr = max(config.threshold, otsu_threshold(diff, zeros=h * w - diff.size)) if config.otsu else float(config.threshold)
     if limit is not None:
         limit = cv2.max(limit, np.full_like(limit, int(min(np.floor(thr), 255)))) if config.otsu else limit
-        thr = float(np.median(limit[::4, ::4]))  # reported: the typical threshold
+        thr = max(thr, float(np.median(limit[::4, ::4])))  # reported: the typical threshold, never below the set one
         on = cv2.compare(diff, limit, cv2.CMP_GT)
     else:
         _, on = cv2.threshold(diff, thr, 1, cv2.THRESH_BINARY)

@@ -183,14 +183,17 @@ def test_reconstruction_takes_the_boards_motor_steps_from_the_start_document() -
     assert recon.plan == ScanPlan(steps_per_revolution=30)
 
 
-def test_a_webcam_scan_records_its_camera_and_finds_the_object(tmp_path: Path) -> None:
+def test_a_webcam_scan_records_its_camera_and_stays_on_the_object(tmp_path: Path) -> None:
     code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "12", "--noise", "webcam",
                  "-o", str(tmp_path / "webcam")])
     assert code == 0
     report = json.loads((tmp_path / "webcam" / "report.json").read_text())
     assert report["scan"]["simulated"]["noise"] == "webcam" and report["scan"]["simulated"]["effects"] == []
-    assert len(o3d.io.read_point_cloud(str(tmp_path / "webcam" / "cloud.ply")).points) > 1000
-    code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "4", "--effects", "jpeg,drift",
+    cloud = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "webcam" / "cloud.ply")).points)
+    d = distances(o3d.io.read_triangle_mesh(str(tmp_path / "webcam" / "ground_truth" / "object.ply")), cloud)
+    # the default detection keeps the cloud on the object (with a fixed 12 DN threshold its median was 15 mm off)
+    assert len(cloud) > 1000 and np.median(d) < 0.3 and np.percentile(d, 95) < 1.0, (len(cloud), np.percentile(d, [50, 95]))
+    code = main(["-q", "scan", "--simulate", "--config", str(CONFIG), "--steps", "8", "--effects", "jpeg,drift",
                  "-o", str(tmp_path / "two")])
     report = json.loads((tmp_path / "two" / "report.json").read_text())
     assert code == 0 and report["scan"]["simulated"]["effects"] == ["jpeg", "drift"]
