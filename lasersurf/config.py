@@ -11,6 +11,7 @@ A file may hold any of these tables (defaults apply to the rest)::
     [fit]              fitting.options.FitOptions
     [simulation]       preset, object, object_size_mm, noise, effects, seed
     [output]           close (a watertight mesh), step (surface.step), poisson (mesh_poisson.ply), poisson_depth,
+                       poisson_trim,
                        check (a known object's size and form: "sphere:25.4", "cylinder:30")
 
 An unknown table or key, a wrong type or a value out of range is a :class:`ConfigError` naming
@@ -68,13 +69,15 @@ class ReconstructionOptions:
 @dataclass(frozen=True)
 class OutputConfig:
     """What a scan or replay writes beside the surface: a closed mesh, a STEP file, a Poisson mesh of
-    the cloud (``mesh_poisson.ply``, octree depth ``poisson_depth``), the check of a known object
+    the cloud (``mesh_poisson.ply``, octree depth ``poisson_depth``, its ``poisson_trim`` least
+    supported vertices removed: 0 keeps it closed), the check of a known object
     (``"sphere:DIAMETER"`` or ``"cylinder:DIAMETER"``, mm: its fitted size and form error)."""
 
     close: bool = False
     step: bool = False
     poisson: bool = False
     poisson_depth: int = field(default=8, metadata=limits(5, 12))
+    poisson_trim: float = field(default=0.02, metadata=limits(0.0, 0.5, hi_open=True))
     check: str | None = None
 
     def __post_init__(self) -> None:

@@ -5,7 +5,10 @@ is the reference frame; every other scan is registered onto the cloud merged so 
 (:func:`lasersurf.triangulation.registration.register`: FPFH + RANSAC, then point-to-plane ICP),
 moved and added. Outputs in ``OUTDIR``: ``cloud.ply`` (every scan's points, normals and colours in
 the reference frame), ``mesh_poisson.ply`` and ``report.json`` (last: each registration's
-transform, RMS and overlap).
+transform, RMS and overlap). When the reference is a simulated scan (its ``ground_truth/object.ply``),
+the report's ``accuracy`` gives the merged cloud's and mesh's distances to that true object and the
+share of its surface the scans cover (its vertices within ``COVERED_MM`` of a point), the
+reference alone and merged.
 """
 
 from __future__ import annotations
@@ -18,14 +21,18 @@ from typing import Any
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from lasersurf.config import ConfigError
 from lasersurf.fitting_outputs import write_report
-from lasersurf.scanning import POISSON_FILE, write_poisson
+from lasersurf.scanning import POISSON_FILE, distance_stats, write_poisson
 from lasersurf.triangulation.grid_builder import write_cloud_ply
 from lasersurf.triangulation.registration import RegistrationOptions, register, transform_cloud
 
 log = logging.getLogger("lasersurf")
+
+
+COVERED_MM = 0.5
 
 
 class MergeInputError(ConfigError):
@@ -50,7 +57,7 @@ def read_scan_cloud(scan: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def merge_scans(
     scans: Sequence[Path], outdir: Path, *, options: RegistrationOptions | None = None, poisson: bool = True,
-    poisson_depth: int = 8,
+    poisson_depth: int = 8, poisson_trim: float = 0.02,
 ) -> dict[str, Any]:
     """What ``lasersurf merge`` does: register ``scans[1:]`` onto ``scans[0]``, write the merged outputs.
 
@@ -88,10 +95,36 @@ def merge_scans(
         "points_per_scan": [int(len(c[0])) for c in clouds], "voxel_mm": opt.voxel, "seed": opt.seed,
         "seconds": seconds,
     }}
+    mesh = None
     if poisson:
         t1 = time.perf_counter()
-        mesh = write_poisson(outdir, merged_p, merged_n, depth=poisson_depth)
+        mesh = write_poisson(outdir, merged_p, merged_n, depth=poisson_depth, trim=poisson_trim)
         report["poisson"] = {"file": POISSON_FILE, **mesh.report()}
         seconds["poisson"] = time.perf_counter() - t1
+    truth_path = Path(scans[0]) / "ground_truth" / "object.ply"
+    if truth_path.is_file():
+        truth = o3d.io.read_triangle_mesh(str(truth_path))  # type: ignore[arg-type]  # open3d's stubs miss str paths
+        report["accuracy"] = merged_accuracy(truth, points[0], merged_p, None if mesh is None else mesh.vertices)
+        report["accuracy"]["truth"] = str(truth_path)
     write_report(outdir, report)
     return report
+
+
+def coverage(truth: o3d.geometry.TriangleMesh, points: np.ndarray, *, within: float = COVERED_MM) -> float:
+    """Share of the true object's vertices within ``within`` mm of a point of the cloud (the part of
+    its surface the scans saw; its vertices are about evenly spread)."""
+    d, _ = cKDTree(np.asarray(points)).query(np.asarray(truth.vertices), distance_upper_bound=within)
+    return float(np.mean(np.isfinite(d)))
+
+
+def merged_accuracy(truth: o3d.geometry.TriangleMesh, reference: np.ndarray, merged: np.ndarray,
+                    mesh_vertices: np.ndarray | None) -> dict[str, Any]:
+    """Distances of the merged cloud (and mesh) to the reference scan's true object; coverage of
+    its surface by the reference scan alone and by all scans merged."""
+    out: dict[str, Any] = {"units": "mm", "cloud": distance_stats(truth, merged),
+                           "coverage_within_mm": COVERED_MM,
+                           "coverage": {"reference": round(coverage(truth, reference), 4),
+                                        "merged": round(coverage(truth, merged), 4)}}
+    if mesh_vertices is not None:
+        out["poisson"] = distance_stats(truth, mesh_vertices)
+    return out

@@ -130,7 +130,7 @@ def finish(
     mesh = None
     if config.output.poisson:
         t2 = time.perf_counter()
-        mesh = write_poisson(outdir, cloud, normals, depth=config.output.poisson_depth)
+        mesh = write_poisson(outdir, cloud, normals, depth=config.output.poisson_depth, trim=config.output.poisson_trim)
         report["poisson"] = {"file": POISSON_FILE, **mesh.report()}
         seconds["poisson"] = time.perf_counter() - t2
     scan["seconds"] = {**scan.get("seconds", {}), **seconds}
@@ -146,9 +146,10 @@ def finish(
 POISSON_FILE = "mesh_poisson.ply"
 
 
-def write_poisson(outdir: Path, points: np.ndarray, normals: np.ndarray, *, depth: int) -> PoissonMesh:
+def write_poisson(outdir: Path, points: np.ndarray, normals: np.ndarray, *, depth: int,
+                  trim: float = 0.02) -> PoissonMesh:
     """``mesh_poisson.ply``: the Poisson mesh of the oriented cloud (written atomically)."""
-    mesh = poisson_mesh(points, normals, depth=depth)
+    mesh = poisson_mesh(points, normals, depth=depth, trim=trim)
     write_mesh(mesh.vertices, mesh.triangles, outdir / POISSON_FILE)
     return mesh
 
@@ -174,19 +175,21 @@ def accuracy(truth: o3d.geometry.TriangleMesh, cloud: np.ndarray, surface_points
              poisson: np.ndarray | None = None) -> dict[str, Any]:
     """RMS, 99th percentile and max distance of the cloud, of the surface (its mesh vertices) and
     of the Poisson mesh's vertices to the true object (open3d ray casting)."""
+    out: dict[str, Any] = {"units": "mm", "cloud": distance_stats(truth, cloud),
+                           "surface": distance_stats(truth, surface_points)}
+    if poisson is not None:
+        out["poisson"] = distance_stats(truth, poisson)
+    return out
+
+
+def distance_stats(truth: o3d.geometry.TriangleMesh, points: np.ndarray) -> dict[str, Any]:
+    """RMS, 99th percentile and max distance of ``points`` (N, 3) to the true object, mm (open3d ray casting)."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(truth))
-
-    def stats(points: np.ndarray) -> dict[str, float]:
-        query = o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
-        d = scene.compute_distance(query).numpy().astype(np.float64)
-        return {"rms": float(np.sqrt(np.mean(d**2))), "p99": float(np.quantile(d, 0.99)), "max": float(d.max()),
-                "points": int(len(d))}
-
-    out = {"units": "mm", "cloud": stats(cloud), "surface": stats(surface_points)}
-    if poisson is not None:
-        out["poisson"] = stats(poisson)
-    return out
+    query = o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]  # open3d's stubs miss numpy arrays
+    d = scene.compute_distance(query).numpy().astype(np.float64)
+    return {"rms": float(np.sqrt(np.mean(d**2))), "p99": float(np.quantile(d, 0.99)), "max": float(d.max()),
+            "points": int(len(d))}
 
 
 def scan_part(result: ScanResult, capture_seconds: float) -> dict[str, Any]:

@@ -42,6 +42,16 @@ def _depth(text: str) -> int:
     return value
 
 
+def _trim(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a share in [0, 0.5), got {text!r}") from None
+    if not 0.0 <= value < 0.5:
+        raise argparse.ArgumentTypeError(f"expected a share in [0, 0.5), got {text!r}")
+    return value
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "merge", help=HELP["merge"],
@@ -56,6 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help=f"sample spacing of the global registration (default {d.voxel:g}; ~1/30 of the object)")
     parser.add_argument("--seed", type=int, default=d.seed, help=f"seed of RANSAC's sampling (default {d.seed})")
     parser.add_argument("--poisson-depth", type=_depth, default=8, metavar="N", help="octree depth of the mesh (default 8)")
+    parser.add_argument("--poisson-trim", type=_trim, default=0.02, metavar="Q",
+                        help="remove the mesh's least supported vertices, this share (default 0.02; 0: closed)")
     parser.add_argument("--no-poisson", dest="poisson", action="store_false", help="no mesh_poisson.ply")
     parser.set_defaults(func=run)
 
@@ -67,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     options = RegistrationOptions(voxel=args.voxel, seed=args.seed)
     folder.prepare()
     report = merge_scans(args.scans, args.output, options=options, poisson=args.poisson,
-                         poisson_depth=args.poisson_depth)
+                         poisson_depth=args.poisson_depth, poisson_trim=args.poisson_trim)
     worst = max(r["rms_mm"] for r in report["merge"]["registrations"])
     logging.getLogger("lasersurf").info("%d scans, %d points, registration RMS <= %.3g mm; outputs in %s",
                                         len(args.scans), report["merge"]["points"], worst, args.output)

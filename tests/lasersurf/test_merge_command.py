@@ -103,6 +103,7 @@ def test_the_turned_over_scan_is_registered_within_half_a_degree_and_half_a_mill
     assert merged.has_normals() and len(merged.points) == report["merge"]["points"] == sum(report["merge"]["points_per_scan"])
     mesh = o3d.io.read_triangle_mesh(str(out / "mesh_poisson.ply"))
     assert len(mesh.triangles) == report["poisson"]["triangles"] > 1000
+    assert "accuracy" not in report  # the shipped clouds come without their ground_truth/
 
 
 def test_the_merged_cloud_puts_both_scans_on_one_surface(tmp_path: Path) -> None:
@@ -115,6 +116,15 @@ def test_the_merged_cloud_puts_both_scans_on_one_surface(tmp_path: Path) -> None
     d = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(turned)).compute_point_cloud_distance(upright))
     assert np.median(d) < 0.5
     assert not (out / "mesh_poisson.ply").exists()
+
+
+def test_an_untrimmed_merged_mesh_is_closed(tmp_path: Path) -> None:
+    out = tmp_path / "merged"
+    assert main(["-q", "merge", str(FIXTURE / "upright"), str(FIXTURE / "turned"), "--poisson-trim", "0",
+                 "-o", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["poisson"]["trimmed_vertices"] == 0 and report["poisson"]["closed"]
+    assert o3d.io.read_triangle_mesh(str(out / "mesh_poisson.ply")).is_edge_manifold(allow_boundary_edges=False)
 
 
 def test_bad_inputs_are_one_line_errors_and_leave_no_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -142,8 +152,13 @@ def test_two_fresh_scans_register_within_half_a_degree_and_half_a_millimetre(tmp
     a, b, truth = scan_two_poses(tmp_path)
     out = tmp_path / "merged"
     assert main(["-q", "merge", str(a), str(b), "-o", str(out)]) == 0
-    angle, shift = errors(json.loads((out / "report.json").read_text()), truth)
+    report = json.loads((out / "report.json").read_text())
+    angle, shift = errors(report, truth)
     assert angle < 0.5 and shift < 0.5, (angle, shift)
+    # against the upright scan's true object: the merged cloud on it, covering more of it
+    acc = report["accuracy"]
+    assert acc["cloud"]["rms"] < 0.1 and acc["poisson"]["rms"] < 0.2
+    assert acc["coverage"]["merged"] > acc["coverage"]["reference"] + 0.05
 
 
 if __name__ == "__main__":
