@@ -138,6 +138,9 @@ def safe_path(directory: Path, name: str, *, where: str) -> Path:
     UnsafePathError
         Absolute names, ``..`` components, backslashes, or a symlink that leads outside.
     """
+    if not name.isprintable():  # control characters, unpaired surrogates (JSON allows "\\ud800")
+        raise UnsafePathError(f"{where}: frame name {name!r} is not a file name (control characters or "
+                              "unpaired surrogates; expected a relative path like 'frames/step00000_laser0.png')")
     pure = PurePosixPath(name)
     if (not name or "\\" in name or "\x00" in name or pure.is_absolute() or ".." in pure.parts
             or (len(name) > 1 and name[1] == ":")):

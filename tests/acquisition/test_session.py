@@ -203,6 +203,17 @@ def test_names_leaving_the_directory_are_refused(tmp_path: Path, name: str) -> N
         recorder(bad)
 
 
+@pytest.mark.parametrize("name", [rb"frames/step\ud800.png", rb"frames/a\nb.png"])  # the first found by the fuzz tests
+def test_names_that_are_not_file_names_are_refused(tmp_path: Path, name: bytes) -> None:
+    docs = _documents(steps=1)
+    session = tmp_path / "s"
+    session.mkdir()
+    event = to_line(docs[1]).replace(json.dumps(docs[1].frame).encode(), b'"' + name + b'"')  # JSON escapes
+    (session / JOURNAL).write_bytes(to_line(docs[0]) + event)
+    with pytest.raises(UnsafePathError, match="is not a file name"):
+        SessionReader(session)
+
+
 def test_symlink_out_of_the_directory_is_refused(tmp_path: Path) -> None:
     docs = _documents(steps=1)
     _record(tmp_path / "s", docs)

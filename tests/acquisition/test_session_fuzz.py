@@ -125,7 +125,7 @@ def journals(draw: st.DrawFn, lines: list[bytes]) -> bytes:
         elif kind == "tear":
             out[i] = out[i][: draw(st.integers(0, len(out[i])))]
             del out[i + 1:]
-        else:
+        elif out[i]:  # flip a byte (a line torn to nothing has none)
             line = bytearray(out[i])
             line[draw(st.integers(0, len(line) - 1))] = draw(st.integers(0, 255))
             out[i] = bytes(line)
