@@ -9,6 +9,7 @@ follows after ``--boot`` seconds) unless ``--no-autoreset``.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from lasersurf.acquisition.clock import SystemClock
@@ -66,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
         options["sync_lines"] = args.sync == "motion"
     firmware = mock_firmware(args.dialect, clock=SystemClock(), faults=faults, **options)
     server = PtyServer(firmware)
+    # "serves until Ctrl-C" also when started in the background by a script: a non-interactive shell
+    # starts background jobs with SIGINT ignored, and Python then never raises KeyboardInterrupt
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     path = server.open()
     print(path, flush=True)
     print(f"mock {args.dialect} board ({options['name']}) on {path} at {options['baudrate']} baud; Ctrl-C to stop",

@@ -20,6 +20,14 @@ def test_sim_board_serves_a_pty_until_interrupted() -> None:
         serve(proc)
 
 
+def test_sim_board_stops_on_ctrl_c_when_started_with_sigint_ignored() -> None:
+    # a script's background job (`lasersurf sim-board --pty &` in a non-interactive shell) starts with SIGINT ignored
+    ignoring = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); " + RUNNER
+    with subprocess.Popen([sys.executable, "-c", ignoring, "sim-board", "--pty", "--firmware", "Horus 0.2", "--boot", "0.3"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        serve(proc)
+
+
 def serve(proc: subprocess.Popen[str]) -> None:
     assert proc.stdout is not None
     try:
