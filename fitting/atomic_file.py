@@ -48,12 +48,9 @@ def atomic_write(path: str | os.PathLike[str], *, text: bool = False) -> Iterato
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-        _fsync_dir(target.parent)
+        _fsync(target.parent)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        _discard(tmp)
         raise
 
 
@@ -75,24 +72,25 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         yield Path(tmp)
         if os.path.getsize(tmp) == 0:
             raise OSError(f"{target}: the writer left an empty file")
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        _fsync(Path(tmp))
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
-        _fsync_dir(target.parent)
+        _fsync(target.parent)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        _discard(tmp)
         raise
 
 
-def _fsync_dir(path: Path) -> None:
-    """Make a rename in ``path`` durable (the directory entry reaches the disk)."""
+def _discard(tmp: str) -> None:
+    """Remove a temporary file that is not to become the target (gone already is fine)."""
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
+
+
+def _fsync(path: Path) -> None:
+    """Flush a written file, or a directory after a rename in it, to the disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
