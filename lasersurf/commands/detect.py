@@ -8,8 +8,6 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import rig_from
-from lasersurf.config import load_config
-from lasersurf.detecting import detect_frame, read_frame, write_image
 
 EPILOG = """examples:
   lasersurf detect out/scan/session/frames/step0003_laser1.png \\
@@ -41,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.config import load_config  # late: a command's --help loads no stage
+    from lasersurf.detecting import detect_frame, read_frame, write_image
+
     config = load_config(args.config)
     rig = rig_from(args.calibration, required=False)
     frame = read_frame(args.frame)

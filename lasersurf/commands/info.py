@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lasersurf.acquisition.session import SessionReader
 from lasersurf.commands import HELP
-from lasersurf.session_info import info_lines
 
 EPILOG = """examples:
   lasersurf info out/scan/session
@@ -25,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.acquisition.session import SessionReader  # late: a command's --help loads no stage
+    from lasersurf.session_info import info_lines
+
     reader = SessionReader(args.session)
     if args.verify:
         reader.verify()

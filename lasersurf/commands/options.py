@@ -6,11 +6,13 @@ import argparse
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, overload
+from typing import TYPE_CHECKING, Any, Literal, overload
 
-from lasersurf.config import ConfigError, ScannerConfig, load_config
 from lasersurf.simulators.webcam import EFFECTS
-from lasersurf.triangulation.rig import RigModel
+
+if TYPE_CHECKING:  # imported where used: a command's --help loads no stage
+    from lasersurf.config import ScannerConfig
+    from lasersurf.triangulation.rig import RigModel
 
 
 def add_output_options(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +40,8 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> ScannerConfig:
+    from lasersurf.config import load_config
+
     return Overrides.from_args(args)(load_config(args.config))
 
 
@@ -76,6 +80,9 @@ def rig_from(path: Path | None, *, required: bool) -> RigModel | None: ...
 
 
 def rig_from(path: Path | None, *, required: bool) -> RigModel | None:
+    from lasersurf.config import ConfigError
+    from lasersurf.triangulation.rig import RigModel
+
     if path is None:
         if required:
             raise ConfigError("a real rig needs its calibration: give --calibration rig.toml (lasersurf calibrate)")

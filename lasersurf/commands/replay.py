@@ -7,7 +7,6 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, log_summary, rig_from
-from lasersurf.config import load_config
 
 EPILOG = """examples:
   lasersurf replay out/scan/session -o out/replay        # the options the scan was processed with
@@ -30,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lasersurf.scanning import replay_into  # late: the stages load when it runs
+    from lasersurf.config import load_config  # late: the stages load when it runs
+    from lasersurf.scanning import replay_into
 
     config = load_config(args.config) if args.config is not None else None
     report = replay_into(args.session, args.output, config=config, overrides=Overrides.from_args(args),

@@ -60,7 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lasersurf.scanning import real_scan, simulated_scan  # late: the stages load when it runs
+    from lasersurf.output_folder import claim_output_folder  # late: the stages load when it runs
+    from lasersurf.scanning import real_scan, simulated_scan
 
     config = config_from_args(args)
     config = config.override("board", port=args.port, dialect=args.board, baudrate=args.baud)

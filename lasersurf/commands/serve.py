@@ -8,7 +8,6 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import rig_from
-from lasersurf.config import ConfigError, load_config
 from lasersurf.web.security import is_loopback
 
 EPILOG = """examples:
@@ -46,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.config import ConfigError, load_config  # late: a command's --help loads no stage
+
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port: expected a TCP port 0..65535, got {args.port}")
     if not 0 < args.max_fps <= 120:

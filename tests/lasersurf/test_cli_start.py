@@ -33,6 +33,14 @@ def test_the_top_level_help_imports_no_command():
     assert not {m for m in loaded if m.startswith("lasersurf.commands.")}
 
 
+@pytest.mark.parametrize("name", ["scan", "replay", "serve", "detect", "info", "sim-board"])
+def test_the_help_of_a_command_that_needs_no_stage_defaults_loads_none(name):
+    code = ("import contextlib, io\nfrom lasersurf.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n    main([{name!r}, '--help'])")
+    loaded = _loaded_after(code)
+    assert not loaded & {*HEAVY, "scipy", "lasersurf.fitting", "lasersurf.scanning"}
+
+
 def test_the_top_level_help_lists_every_command(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["--help"])
