@@ -60,8 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lasersurf.output_folder import claim_output_folder  # late: the stages load when it runs
-    from lasersurf.scanning import real_scan, simulated_scan
+    from lasersurf.scanning import real_scan, simulated_scan  # late: the stages load when it runs
 
     config = config_from_args(args)
     config = config.override("board", port=args.port, dialect=args.board, baudrate=args.baud)
