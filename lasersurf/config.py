@@ -27,7 +27,7 @@ from typing import Any
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.fitting.options import FitOptions
 from lasersurf.loader import dump, limits, load
-from lasersurf.simulators.webcam import EFFECTS
+from lasersurf.simulators.webcam import EFFECTS, NOISES
 from lasersurf.toml_files import read_toml
 from lasersurf.triangulation.known_object import KnownObject
 from lasersurf.triangulation.laser_line import DetectionConfig
@@ -83,9 +83,6 @@ class OutputConfig:
     def __post_init__(self) -> None:
         if self.check is not None:
             KnownObject.parse(self.check)  # a one-line error before any scan
-
-
-NOISES = ("default", "none", "webcam")
 
 
 @dataclass(frozen=True)

@@ -199,6 +199,10 @@ EFFECT_FIELDS: dict[str, tuple[str, ...]] = {
 
 EFFECTS = tuple(EFFECT_FIELDS)
 
+NOISES = ("default", "none", "webcam")
+"""The simulated camera's noise (``[simulation] noise``, ``--noise``): Gaussian read noise, none, or
+:data:`WEBCAM` (see :func:`simulation_effects`)."""
+
 WEBCAM = WebcamEffects(
     drift=0.02,
     room_light=160.0,

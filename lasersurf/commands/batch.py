@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, config_from_args, rig_from
-from lasersurf.config import NOISES, load_config
+from lasersurf.config import load_config
+from lasersurf.simulators.webcam import NOISES
 
 if TYPE_CHECKING:
     from lasersurf.batch.runner import BatchResult, ClusterOptions

@@ -10,8 +10,8 @@ from typing import Any
 from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrate
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options, effect_list
-from lasersurf.config import NOISES, ConfigError, load_config
-from lasersurf.simulators.webcam import EFFECTS
+from lasersurf.config import ConfigError, load_config
+from lasersurf.simulators.webcam import EFFECTS, NOISES
 
 EPILOG = """examples:
   lasersurf calibrate all --simulate -o out/calib                        # simulated Ciclop, true rig in ground_truth/

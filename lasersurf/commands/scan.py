@@ -7,8 +7,7 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_config_options, config_from_args, effect_list, log_summary, rig_from
-from lasersurf.config import NOISES
-from lasersurf.simulators.webcam import EFFECTS
+from lasersurf.simulators.webcam import EFFECTS, NOISES
 
 EPILOG = """examples:
   lasersurf scan --simulate -o out/scan                          # built-in vase, simulated Ciclop
