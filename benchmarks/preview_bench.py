@@ -22,7 +22,7 @@ from lasersurf.fitting import fit
 from lasersurf.fitting.preview import write_preview
 from lasersurf.fitting.synthetic import vase
 
-REPEATS = 3
+REPEATS = 5
 TARGET_S = 0.5
 
 
@@ -37,11 +37,12 @@ def main() -> dict:
         path = Path(tmp) / "preview.png"
         write_preview(result, path, cloud=cloud)  # warm caches (the result's lazy fields)
         image = cv2.imread(str(path))
-        times, encodes = [], []
+        times, cpu, encodes = [], [], []
         for _ in range(REPEATS):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             write_preview(result, path, cloud=cloud)
             times.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
             start = time.perf_counter()
             cv2.imencode(".png", image)
             encodes.append(time.perf_counter() - start)
@@ -54,10 +55,10 @@ def main() -> dict:
     best, base = min(times), min(encodes)
     print(f"load {load:.1f}; fit of {result.surface.patch_count} patches {fit_s:.1f} s (not timed)")
     print(f"  write_preview {best:.3f} s (range {best:.3f}-{max(times):.3f}), target {TARGET_S} s; "
-          f"PNG encode of the {image.shape[1]}x{image.shape[0]} image {base:.3f} s ({best / base:.0f}x)")
+          f"CPU {min(cpu):.3f} s; PNG encode of the {image.shape[1]}x{image.shape[0]} image {base:.3f} s ({best / base:.0f}x)")
     for h in hot:
         print(f"  {h['own_s']:6.3f} s own, {h['calls']:6d} calls  {h['function']}")
-    return {"patches": result.surface.patch_count, "seconds": best, "max_seconds": max(times), "target_s": TARGET_S,
+    return {"patches": result.surface.patch_count, "seconds": best, "max_seconds": max(times), "cpu_s": min(cpu), "target_s": TARGET_S,
             "png_encode_s": base, "ratio_to_encode": best / base, "load": load, "hot": hot}
 
 

@@ -8,8 +8,10 @@ Panels, left to right:
    marked.
 2. **Deviation**: every sample's closest-point distance to the surface as a heat map, from 0 to
    twice the threshold; samples beyond the threshold in magenta.
-3. **Shaded surface**: the emitted surface sampled densely, splatted into a z-buffer and lit
-   (Lambert, two lights), turned so the grid's rows go up and seen from its front.
+3. **Shaded surface**: the emitted surface tessellated (about :data:`SHADED_QUADS` quads), drawn
+   with a z-buffer (all triangles at once in numpy) and smooth-shaded from the surface's own
+   normals (Lambert from both sides, two lights), turned so the grid's rows go up and seen from
+   its front.
 4. **Cloud** (when given): a random subsample of the scanned points from the same view.
 """
 
@@ -99,13 +101,12 @@ def _mosaic(result: Any) -> np.ndarray:
     if surface.patch_count:
         top = max(int(surface.levels.max()), 1)
         colours = cv2.applyColorMap(np.linspace(0, 230, top + 1).astype(np.uint8)[:, None], DEPTH_COLOURS)[:, 0]
-        overlay = img.copy()
         boxes, source = _cell_boxes(surface.cells, shape, surface.periodic)
-        for (x0, y0, x1, y1), level in zip(boxes, surface.levels[source]):
-            cv2.rectangle(overlay, (x0, y0), (x1, y1), tuple(int(c) for c in colours[level]), -1)
+        fill = _box_fill(boxes, surface.levels[source])
+        overlay = img.copy()
+        overlay[fill >= 0] = colours[fill[fill >= 0]]
         img[:] = cv2.addWeighted(overlay, 0.55, img, 0.45, 0)
-        for x0, y0, x1, y1 in boxes:
-            cv2.rectangle(img, (x0, y0), (x1, y1), (60, 60, 60), 1)
+        img[_box_outlines(boxes)] = (60, 60, 60)
         flagged = result.leaf_cells[result.status == 2]
         for x0, y0, x1, y1 in _cell_boxes(flagged, shape, surface.periodic)[0]:
             cv2.rectangle(img, (x0, y0), (x1, y1), RED, 2)
@@ -152,25 +153,26 @@ def _shaded(result: Any) -> np.ndarray:
     img = _canvas("shaded surface (grid rows upwards)")
     if surface.patch_count == 0:
         return img
-    vertices, triangles = _coarse_mesh(surface)
+    vertices, tangent_normals, triangles = _coarse_mesh(surface)
     view = _view(surface.control_nets, surface.orientation)
     x, y, depth = _project(vertices, view)
-    a, b, c = (vertices[triangles[:, k]] @ view.T for k in range(3))
-    normal = np.cross(b - a, c - a)  # wound outwards: towards the viewer when front-facing
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    normal = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
-    light = np.array([[-0.4, 0.5, 0.77], [0.5, -0.2, 0.84]])
-    light /= np.linalg.norm(light, axis=1, keepdims=True)
-    lit = 0.15 + 0.85 * np.clip(np.abs(normal) @ light.T, 0, 1).max(axis=1)
-    front = normal[:, 2] >= 0  # a back face shows bluish
-    colour = (np.where(front[:, None], [[222, 196, 176]], [[150, 150, 210]]) * lit[:, None]).astype(np.int64)
-    # painter's algorithm: far triangles first
-    order = np.argsort(depth[triangles].mean(axis=1))
-    corners = np.stack([x[triangles], y[triangles]], axis=2)  # (T, 3, 2)
-    fixed = np.ascontiguousarray(np.round(corners * 16), dtype=np.int32)  # 4 bits of sub-pixel precision
-    target = img[: PANEL - 22]
-    for k in order:
-        cv2.fillConvexPoly(target, fixed[k], tuple(int(v) for v in colour[k]), cv2.LINE_8, 4)
+    turned = _turn(vertices, view)
+    a, b, c = (turned[triangles[:, k]] for k in range(3))
+    face = _unit(np.cross(b - a, c - a))  # wound outwards: towards the viewer when front-facing
+    # smooth shading: the surface's own normal at each vertex (Q_u x Q_v), the faces' mean where
+    # that vanishes (a pole, a collapsed edge)
+    normal = _unit(_turn(tangent_normals, view))
+    flat = np.flatnonzero(~normal.any(axis=1))
+    if len(flat):
+        tri, corner = np.nonzero(np.isin(triangles, flat))
+        mean = np.zeros_like(vertices)
+        np.add.at(mean, triangles[tri, corner], face[tri])
+        normal[flat] = _unit(mean[flat])
+    light = _unit(np.array([[-0.4, 0.5, 0.77], [0.5, -0.2, 0.84]]))
+    lit = 0.15 + _turn(np.abs(_turn(normal, light)), np.array([[0.6, 0.25]]))[:, 0]  # key and fill light, both sides
+    front = face[:, 2] >= 0  # a back face shows bluish
+    colour = np.where(front[:, None], [[222.0, 196.0, 176.0]], [[150.0, 150.0, 210.0]])
+    _rasterise(img[: PANEL - 22], x, y, depth, triangles, lit, colour)
     return img
 
 
@@ -182,19 +184,22 @@ def cloud_subsample(count: int, gen: np.random.Generator) -> np.ndarray:
     return np.sort(gen.choice(count, size=CLOUD_POINTS, replace=False))
 
 
-def _coarse_mesh(surface: Any) -> tuple[np.ndarray, np.ndarray]:
+def _coarse_mesh(surface: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """About :data:`SHADED_QUADS` quads over the patches, more on bigger ones (not watertight:
-    enough to look at)."""
+    enough to look at): vertices, the surface's normal ``Q_u x Q_v`` at each (not unit) and
+    triangles."""
     r0, r1, c0, c1 = surface.cells.T
     size = np.maximum(r1 - r0, c1 - c0).astype(np.float64)
-    per = np.clip(np.ceil(size * np.sqrt(SHADED_QUADS / max(float((size**2).sum()), 1.0))), 1, 8).astype(np.int64)
-    vertices, triangles, base = [], [], 0
+    per = np.clip(np.round(size * np.sqrt(SHADED_QUADS / max(float((size**2).sum()), 1.0))), 1, 8).astype(np.int64)
+    vertices, normals, triangles, base = [], [], [], 0
     for k in np.unique(per):
         patch = np.flatnonzero(per == k)
         t = np.linspace(0.0, 1.0, k + 1)
         uu, vv = (a.ravel() for a in np.meshgrid(t, t, indexing="ij"))
         pid = np.repeat(patch, len(uu))
-        vertices.append(surface.evaluate(pid, np.tile(uu, len(patch)), np.tile(vv, len(patch)))[0])
+        q, qu, qv = surface.evaluate(pid, np.tile(uu, len(patch)), np.tile(vv, len(patch)), order=1)
+        vertices.append(q)
+        normals.append(np.cross(qu, qv))
         idx = np.arange((k + 1) ** 2).reshape(k + 1, k + 1)
         a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
         along = np.concatenate([np.stack([a, c, b], axis=1), np.stack([a, d, c], axis=1)])  # X_col x X_row
@@ -203,7 +208,7 @@ def _coarse_mesh(surface: Any) -> tuple[np.ndarray, np.ndarray]:
         offsets = base + np.arange(len(patch))[:, None, None] * len(uu)
         triangles.append((quad + offsets).reshape(-1, 3))
         base += len(patch) * len(uu)
-    return np.concatenate(vertices), np.concatenate(triangles)
+    return np.concatenate(vertices), np.concatenate(normals), np.concatenate(triangles)
 
 
 def _cloud(result: Any, cloud: np.ndarray, gen: np.random.Generator) -> np.ndarray:
@@ -221,6 +226,94 @@ def _cloud(result: Any, cloud: np.ndarray, gen: np.random.Generator) -> np.ndarr
 
 
 # -- drawing helpers ----------------------------------------------------------------------------
+def _turn(points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``points @ rows.T`` without BLAS: on (N, 3) x (3, k) its threads spin for nothing, and
+    on a loaded machine cost more than the product."""
+    return np.einsum("nj,kj->nk", points, rows)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """Rows scaled to length 1 (zero rows stay zero)."""
+    length = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v, dtype=np.float64), where=length > 0)
+
+
+def _box_fill(boxes: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Each panel pixel's value from the box holding it (-1 outside all), boxes ``(x0, y0, x1,
+    y1)`` taken half-open: they tile the panel when their cells tile the grid (the right and
+    bottom edges, where neighbours meet, are left to :func:`_box_outlines`). A 2-D difference
+    array, summed along both axes."""
+    x0, y0, x1, y1 = (np.clip(boxes[:, k], 0, PANEL) for k in range(4))
+    v = np.asarray(values, dtype=np.int64) + 1
+    d = np.zeros((PANEL + 1, PANEL + 1), np.int64)
+    np.add.at(d, (y0, x0), v)
+    np.add.at(d, (y0, x1), -v)
+    np.add.at(d, (y1, x0), -v)
+    np.add.at(d, (y1, x1), v)
+    return d.cumsum(axis=0).cumsum(axis=1)[:PANEL, :PANEL] - 1
+
+
+def _box_outlines(boxes: np.ndarray) -> np.ndarray:
+    """Pixels on the boxes' borders, as ``cv2.rectangle(..., thickness=1)`` draws them: rows
+    ``y0`` and ``y1`` from ``x0`` to ``x1``, columns ``x0`` and ``x1`` from ``y0`` to ``y1``."""
+    x0, y0, x1, y1 = (np.clip(boxes[:, k], 0, PANEL - 1) for k in range(4))
+    rows = np.zeros((PANEL, PANEL + 1), np.int64)
+    cols = np.zeros((PANEL, PANEL + 1), np.int64)
+    for y in (y0, y1):
+        np.add.at(rows, (y, x0), 1)
+        np.add.at(rows, (y, x1 + 1), -1)
+    for x in (x0, x1):
+        np.add.at(cols, (x, y0), 1)
+        np.add.at(cols, (x, y1 + 1), -1)
+    return (rows.cumsum(axis=1)[:, :PANEL] > 0) | (cols.cumsum(axis=1)[:, :PANEL] > 0).T
+
+
+def _rasterise(target: np.ndarray, x: np.ndarray, y: np.ndarray, depth: np.ndarray, triangles: np.ndarray,
+               shade: np.ndarray, colour: np.ndarray) -> None:
+    """Draw triangles into ``target`` with a z-buffer (nearest wins per pixel, larger depth is
+    nearer), every triangle at once.
+
+    Each triangle's pixels are the pixel centres (integer ``x, y``) inside it or on its edges,
+    found among those of its bounding box by their barycentric coordinates; depth and ``shade``
+    are interpolated linearly across it (Gouraud), its pixels coloured ``colour * shade``.
+
+    Parameters
+    ----------
+    target : (H, W, 3) uint8
+    x, y, depth, shade : (V,) float
+        Pixel coordinates, depth and brightness of the vertices.
+    triangles : (T, 3) int
+    colour : (T, 3) float
+        Each triangle's colour at brightness 1.
+    """
+    h, w = target.shape[:2]
+    tx, ty = x[triangles], y[triangles]
+    x0 = np.ceil(tx.min(axis=1)).clip(0, w).astype(np.int64)
+    x1 = np.floor(tx.max(axis=1)).clip(-1, w - 1).astype(np.int64)
+    y0 = np.ceil(ty.min(axis=1)).clip(0, h).astype(np.int64)
+    y1 = np.floor(ty.max(axis=1)).clip(-1, h - 1).astype(np.int64)
+    nx, ny = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+    ex, ey = tx[:, 1:] - tx[:, :1], ty[:, 1:] - ty[:, :1]  # B - A, C - A
+    area = ex[:, 0] * ey[:, 1] - ey[:, 0] * ex[:, 1]
+    drawn = np.flatnonzero((nx * ny > 0) & (area != 0))
+    count = (nx * ny)[drawn]
+    t = np.repeat(drawn, count)
+    k = np.arange(len(t)) - np.repeat(np.cumsum(count) - count, count)
+    px, py = x0[t] + k % nx[t], y0[t] + k // nx[t]
+    dx, dy = px - tx[t, 0], py - ty[t, 0]
+    lb = (dx * ey[t, 1] - dy * ex[t, 1]) / area[t]  # P = A + lb (B - A) + lc (C - A)
+    lc = (ex[t, 0] * dy - ey[t, 0] * dx) / area[t]
+    la = 1.0 - lb - lc
+    inside = (la >= -1e-9) & (lb >= -1e-9) & (lc >= -1e-9)
+    t, px, py, la, lb, lc = t[inside], px[inside], py[inside], la[inside], lb[inside], lc[inside]
+    corner = triangles[t]
+    z = la * depth[corner[:, 0]] + lb * depth[corner[:, 1]] + lc * depth[corner[:, 2]]
+    s = la * shade[corner[:, 0]] + lb * shade[corner[:, 1]] + lc * shade[corner[:, 2]]
+    key = py * w + px
+    order = np.lexsort((-z, key))  # per pixel, the nearest first
+    pick = order[np.r_[True, key[order][1:] != key[order][:-1]]] if len(order) else order
+    target[py[pick], px[pick]] = np.clip(np.rint(colour[t[pick]] * s[pick, None]), 0, 255).astype(np.uint8)
+
 
 
 def _text(img: np.ndarray, text: str, origin: tuple[int, int], *, scale: float) -> None:
@@ -285,8 +378,8 @@ def _view(nets: np.ndarray, orientation: np.ndarray) -> np.ndarray:
 
 def _project(points: np.ndarray, view: np.ndarray, *, reference: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Orthographic panel coordinates and depth (larger is nearer) of points."""
-    p = points @ view.T
-    ref = p if reference is None else reference @ view.T
+    p = _turn(points, view)
+    ref = p if reference is None else _turn(reference, view)
     lo, hi = ref[:, :2].min(axis=0), ref[:, :2].max(axis=0)
     span = float((hi - lo).max()) or 1.0
     s = (PANEL - 60) / span

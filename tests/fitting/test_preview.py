@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from lasersurf.fitting import Grid, fit
+from lasersurf.fitting import preview
 from lasersurf.fitting.preview import CLOUD_POINTS, HEADER, MAGENTA, PANEL, RED, cloud_subsample, write_preview
 from lasersurf.fitting.synthetic import sphere, vase
 
@@ -71,3 +72,81 @@ def test_same_preview_every_time(tmp_path: Path, spiky) -> None:
     write_preview(spiky, tmp_path / "1.png", cloud=cloud, rng=5)
     write_preview(spiky, tmp_path / "2.png", cloud=cloud, rng=5)
     assert (tmp_path / "1.png").read_bytes() == (tmp_path / "2.png").read_bytes()
+
+
+def reference_mosaic(boxes: np.ndarray, levels: np.ndarray, colours: np.ndarray) -> np.ndarray:
+    """The mosaic as OpenCV draws it: one filled rectangle per box over a white panel, blended,
+    then one outline each."""
+    img = np.full((PANEL, PANEL, 3), 255, np.uint8)
+    overlay = img.copy()
+    for (x0, y0, x1, y1), level in zip(boxes, levels):
+        cv2.rectangle(overlay, (int(x0), int(y0)), (int(x1), int(y1)), tuple(int(c) for c in colours[level]), -1)
+    img[:] = cv2.addWeighted(overlay, 0.55, img, 0.45, 0)
+    for x0, y0, x1, y1 in boxes:
+        cv2.rectangle(img, (int(x0), int(y0)), (int(x1), int(y1)), (60, 60, 60), 1)
+    return img
+
+
+@pytest.mark.parametrize("shape, periodic", [((40, 72), True), ((300, 700), False), ((9, 5), False)])
+def test_the_mosaic_is_what_opencv_rectangles_draw(shape, periodic) -> None:
+    """Fills and outlines drawn for all cells at once equal a cv2.rectangle per cell, on a random
+    quadtree tiling (cells from one sample wide, thinner than a pixel on the 700-column grid)."""
+    rng = np.random.default_rng(3)
+    rows, cols = shape
+    cells, levels = [], []
+    stack = [(0, rows - 1, 0, cols - 1 + periodic, 0)]  # a periodic grid's cells wrap to column 0
+    while stack:
+        r0, r1, c0, c1, level = stack.pop()
+        if r1 - r0 >= 2 and c1 - c0 >= 2 and rng.random() < 0.8:
+            rm, cm = (r0 + r1) // 2, (c0 + c1) // 2
+            stack += [(r0, rm, c0, cm, level + 1), (rm, r1, c0, cm, level + 1),
+                      (r0, rm, cm, c1, level + 1), (rm, r1, cm, c1, level + 1)]
+        else:
+            cells.append((r0, r1, c0, c1))
+            levels.append(level)
+    cells = np.array(cells)
+    if periodic:
+        cells[:, 2:] = (cells[:, 2:] + cols // 3)  # some cells now pass the last column: drawn in two parts
+        cells[cells[:, 2] >= cols, 2:] -= cols
+    boxes, source = preview._cell_boxes(cells, shape, periodic)
+    colours = cv2.applyColorMap(np.linspace(0, 230, max(levels) + 1).astype(np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0]
+    want = reference_mosaic(boxes, np.array(levels)[source], colours)
+    fill = preview._box_fill(boxes, np.array(levels)[source])
+    img = np.full((PANEL, PANEL, 3), 255, np.uint8)
+    overlay = img.copy()
+    overlay[fill >= 0] = colours[fill[fill >= 0]]
+    img[:] = cv2.addWeighted(overlay, 0.55, img, 0.45, 0)
+    img[preview._box_outlines(boxes)] = (60, 60, 60)
+    assert len(cells) > 8 and np.array_equal(img, want)
+
+
+def test_rasterised_triangles_cover_what_opencv_fills() -> None:
+    """Each random triangle's pixels are OpenCV's fillConvexPoly's up to its edges (different
+    edge rules): a pixel drawn by one only is within a pixel of the outline."""
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        corners = rng.uniform(-20, 140, size=(3, 2))  # some poke out of the 120 x 100 target
+        target = np.zeros((100, 120, 3), np.uint8)
+        preview._rasterise(target, corners[:, 0], corners[:, 1], np.zeros(3), np.array([[0, 1, 2]]),
+                           np.ones(3), np.array([[200.0, 100.0, 50.0]]))
+        ours = target.any(axis=2)
+        theirs = np.zeros((100, 120), np.uint8)
+        cv2.fillConvexPoly(theirs, np.round(corners * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        outline = np.zeros((100, 120), np.uint8)
+        cv2.polylines(outline, [np.round(corners * 16).astype(np.int32)], True, 1, 3, cv2.LINE_8, 4)
+        assert not (ours != theirs.astype(bool))[outline == 0].any()
+        assert (target[ours] == (200, 100, 50)).all()
+
+
+def test_the_nearest_triangle_wins_each_pixel() -> None:
+    """Two triangles covering the whole target through each other: depth x on one, 100 - x on
+    the other, so the first is in front right of x = 50 and the second left of it, in either
+    drawing order."""
+    x = np.tile([-10.0, 250.0, -10.0], 2)
+    y = np.tile([-10.0, -10.0, 250.0], 2)
+    depth = np.where(np.arange(6) < 3, x, 100 - x)
+    first, second = np.array([[255.0, 0, 0]]), np.array([[0, 0, 255.0]])
+    for triangles, colour in (([[0, 1, 2], [3, 4, 5]], [first, second]), ([[3, 4, 5], [0, 1, 2]], [second, first])):
+        target = np.zeros((100, 100, 3), np.uint8)
+        preview._rasterise(target, x, y, depth, np.array(triangles), np.ones(6), np.concatenate(colour))
+        assert (target[:, 51:] == (255, 0, 0)).all() and (target[:, :50] == (0, 0, 255)).all()
