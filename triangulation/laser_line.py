@@ -295,6 +295,38 @@ def _channel_u8(frame: np.ndarray, channel: str) -> np.ndarray:
     return cv2.extractChannel(cv2.cvtColor(frame, cv2.COLOR_BGR2YCrCb), 1)
 
 
+_EDGES = np.array([0, 8, 16, 24, 32, 48, 64, 80, 96, 128, 160, 192, 224, 250, 256])
+"""Bins of background levels of :func:`noise_thresholds`."""
+_BINS = len(_EDGES) - 1
+_LEVEL_BIN = np.searchsorted(_EDGES, np.arange(256), side="right") - 1
+_LEVELS = np.arange(256.0)
+_DIFFERENCES = np.arange(-255.0, 256.0)
+
+
+def _medians(counts: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.median`` of each row's samples given as ``counts`` (n, k) of ascending ``values`` ((k,) or (n, k)), (n,) float:
+    the middle value, or the mean of the two middle values."""
+    cum = np.cumsum(counts, axis=1)
+    total = cum[:, -1:]
+    lo = (cum <= (total - 1) // 2).sum(axis=1)
+    hi = (cum <= total // 2).sum(axis=1)
+    values = np.broadcast_to(values, counts.shape)
+    rows = np.arange(len(counts))
+    return (values[rows, lo] + values[rows, hi]) / 2
+
+
+def _histogram(images: list[np.ndarray], step: int) -> np.ndarray:
+    """Counts of the level tuples of every ``step``-th row and column of (h, w) uint8 images, (256,) * len(images) float."""
+    n, width, k = images[0].shape[1] // step, images[0].shape[1], len(images)
+    sizes, ranges = [256] * k, [0, 256] * k
+    hist = np.zeros(sizes, np.float32)
+    if n:  # the columns 0, step, 2 step, ... are channel 0 of a step-channel view: calcHist reads them in place
+        hist += cv2.calcHist([x[::step, : n * step].reshape(-1, n, step) for x in images], [i * step for i in range(k)], None, sizes, ranges).reshape(sizes)
+    if n * step < width:  # the last column, when the width is not a multiple of step
+        hist += cv2.calcHist([x[::step, n * step : n * step + 1] for x in images], list(range(k)), None, sizes, ranges).reshape(sizes)
+    return hist
+
+
 def noise_thresholds(laser: np.ndarray, background: np.ndarray, factor: float, *, step: int = 3) -> np.ndarray:
     """Threshold of the difference ``laser - background`` per background level: (256,) float, DN.
 
@@ -315,30 +347,23 @@ def noise_thresholds(laser: np.ndarray, background: np.ndarray, factor: float, *
     step : int
         Subsampling of the statistics.
     """
-    lv = laser[::step, ::step].ravel()
-    bv = background[::step, ::step].ravel()
-    edges = np.array([0, 8, 16, 24, 32, 48, 64, 80, 96, 128, 160, 192, 224, 250, 256])
-    which = np.searchsorted(edges, bv, side="right") - 1
-    order = np.argsort(which, kind="stable")
-    counts = np.bincount(which, minlength=len(edges) - 1)
-    d = lv.astype(np.int16)[order] - bv.astype(np.int16)[order]
-    b_sorted = bv[order]
-    centre, offset, spread, weight = [], [], [], []
-    start = 0
-    for count in counts:
-        if count >= 64:
-            seg = d[start : start + count]
-            med = float(np.median(seg))
-            centre.append(float(np.median(b_sorted[start : start + count])))
-            offset.append(med)
-            spread.append(1.4826 * float(np.median(np.abs(seg - med))))
-            weight.append(float(count))
-        start += count
-    level = np.arange(256.0)
-    if not weight:
+    joint = _histogram([background, laser], step).ravel()  # [background level * 256 + laser level]
+    pairs = np.flatnonzero(joint > 0)
+    back, count = pairs >> 8, joint[pairs]
+    # histograms of the difference laser - background (-255..255) and of the background level, per bin
+    diffs = np.bincount(_LEVEL_BIN[back] * 511 + (pairs & 255) - back + 255, weights=count, minlength=_BINS * 511).reshape(_BINS, 511)
+    levels = np.bincount(_LEVEL_BIN[back] * 256 + back, weights=count, minlength=_BINS * 256).reshape(_BINS, 256)
+    counts = diffs.sum(axis=1)
+    used = counts >= 64
+    if not used.any():
         return np.zeros(256)
-    x, w = np.array(centre), np.sqrt(np.array(weight))
-    off, var = np.array(offset), np.array(spread) ** 2
+    diffs = diffs[used]
+    offset = _medians(diffs, _DIFFERENCES)
+    dist = np.abs(_DIFFERENCES[None, :] - offset[:, None])
+    order = np.argsort(dist, axis=1, kind="stable")
+    spread = 1.4826 * _medians(np.take_along_axis(diffs, order, axis=1), np.take_along_axis(dist, order, axis=1))
+    x, w = _medians(levels[used], _LEVELS), np.sqrt(counts[used])
+    off, var = offset, spread**2
     if len(x) >= 2 and np.ptp(x) > 0:
         design = np.column_stack([np.ones_like(x), x]) * w[:, None]
         c0, c1 = np.linalg.lstsq(design, off * w, rcond=None)[0]
@@ -348,23 +373,29 @@ def noise_thresholds(laser: np.ndarray, background: np.ndarray, factor: float, *
     else:
         c0, c1 = float(np.average(off, weights=w * w)), 0.0
         a, b = float(np.average(var, weights=w * w)), 0.0
-    return c0 + c1 * level + factor * np.sqrt(np.maximum(a + b * level, 0.0))
+    return c0 + c1 * _LEVELS + factor * np.sqrt(np.maximum(a + b * _LEVELS, 0.0))
 
 
 def _difference_u8(frame: np.ndarray, background: np.ndarray | None, config: DetectionConfig, mask: np.ndarray | None,
-                   box: tuple[int, int, int, int], threshold: float) -> tuple[np.ndarray, np.ndarray | None]:
+                   box: tuple[int, int, int, int], threshold: float) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """The background-subtracted channel inside ``box``, negatives clipped, ROI and mask applied, (h, w) uint8;
-    and, with ``noise_factor``, the threshold per pixel by its background level ((h, w) uint8, or None:
-    ``threshold`` everywhere)."""
+    and, with ``noise_factor``, the background channel ((h, w) uint8) and the threshold per background level
+    ((256,) uint8), or None: ``threshold`` everywhere."""
     r0, r1, c0, c1 = box
     img = _channel_u8(frame[r0:r1, c0:c1], config.channel)
+    inside = None
+    if mask is not None:
+        m = mask[r0:r1, c0:c1]
+        inside = m.view(np.uint8) if m.dtype == bool else (m != 0).view(np.uint8)
     limit = None
     if background is not None:
         back = _channel_u8(background[r0:r1, c0:c1], config.channel)
         if config.noise_factor > 0:
             lut = np.floor(np.clip(np.maximum(noise_thresholds(img, back, config.noise_factor), threshold), 0, 255))
-            limit = cv2.LUT(back, lut.astype(np.uint8))
-        img = cv2.subtract(img, back)
+            limit = back, lut.astype(np.uint8)
+        img = cv2.subtract(img, back, mask=inside)  # 0 outside the mask (a new dst is cleared first)
+    elif inside is not None:
+        img = cv2.bitwise_and(img, img, mask=inside)
     elif frame.ndim == 2:
         img = img.copy()
     if config.roi is not None:
@@ -372,9 +403,6 @@ def _difference_u8(frame: np.ndarray, background: np.ndarray | None, config: Det
         keep = np.zeros(img.shape, bool)
         keep[max(q0 - r0, 0) : max(q1 - r0, 0), max(p0 - c0, 0) : max(p1 - c0, 0)] = True
         img[~keep] = 0
-    if mask is not None:
-        m = mask[r0:r1, c0:c1]
-        img = cv2.bitwise_and(img, img, mask=m.view(np.uint8) if m.dtype == bool else (m != 0).view(np.uint8))
     return img, limit
 
 
@@ -405,24 +433,31 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     h, w = frame.shape[:2]
     pad = max(config.half_window, 1) + 2
     box = _crop((h, w), config, mask, pad)
-    empty = LineDetection(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), float(config.threshold))
     if box is None:
-        return empty
+        return _empty(float(config.threshold))
     r0, _, c0, _ = box
     diff, limit = _difference_u8(frame, background, config, mask, box, float(config.threshold))
     thr = max(config.threshold, otsu_threshold(diff, zeros=h * w - diff.size)) if config.otsu else float(config.threshold)
     if limit is not None:
-        limit = cv2.max(limit, np.full_like(limit, int(min(np.floor(thr), 255)))) if config.otsu else limit
-        thr = max(thr, float(np.median(limit[::4, ::4])))  # reported: the typical threshold, never below the set one
-        on = cv2.compare(diff, limit, cv2.CMP_GT)
+        back, lut = limit
+        lut = np.maximum(lut, np.uint8(min(np.floor(thr), 255))) if config.otsu else lut
+        # reported: the typical threshold (the median over every 4th row and column), never below the set one
+        levels = _histogram([back], 4)
+        order = np.argsort(lut, kind="stable")
+        thr = max(thr, float(_medians(levels[order][None], lut[order][None].astype(np.float64))[0]))
+        _, on = cv2.threshold(diff, float(lut.min()), 1, cv2.THRESH_BINARY)  # the candidates: above the lowest threshold
     else:
         _, on = cv2.threshold(diff, thr, 1, cv2.THRESH_BINARY)
-    empty = LineDetection(empty.rows, empty.columns, empty.quality, empty.width, thr)
     nz = cv2.findNonZero(on)
     if nz is None:
-        return empty
+        return _empty(thr)
     nz = nz.reshape(-1, 2)
     pc, pr = nz[:, 0].astype(np.int64), nz[:, 1].astype(np.int64)  # row-major order
+    if limit is not None:  # those above the threshold of their background level
+        above = diff[pr, pc] > lut[back[pr, pc]]
+        pc, pr = pc[above], pr[above]
+        if not len(pc):
+            return _empty(thr)
     # runs, with the 1 x 3 closing done on them: gaps of <= 2 px within a row are bridged, and a
     # run starting (ending) one pixel from the crop's edge reaches it (OpenCV's border rule)
     new_run = np.ones(len(pr), bool)
@@ -436,7 +471,7 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     width = ec - sc
     keep = (width >= config.min_width) & (width <= config.max_width)
     if not keep.any():
-        return empty
+        return _empty(thr)
     sr, sc, ec, width = rr[keep], sc[keep], ec[keep], width[keep]
     # each run's pixels (int16, -1 past its end), its summed intensity and its brightest pixel
     span = np.arange(int(width.max()))
@@ -447,38 +482,21 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     arg = np.argmax(vals, axis=1)
     peak = sc + arg
     peak_val = vals[np.arange(len(arg)), arg].astype(np.float64)
-    hh = diff.shape[0]
     # the strongest run of each row (the first of equals); runs come by row, then column
-    starts = np.flatnonzero(np.r_[True, sr[1:] != sr[:-1]])
-    count = np.diff(np.r_[starts, len(sr)])
+    new_row = np.empty(len(sr), bool)
+    new_row[0] = True
+    np.not_equal(sr[1:], sr[:-1], out=new_row[1:])
+    starts = np.flatnonzero(new_row)
     if len(starts) == len(sr):  # one run per row
-        best = starts
+        sel = starts
     else:
+        count = np.diff(starts, append=len(sr))
         top = np.maximum.reduceat(strength, starts)
-        index = np.arange(len(sr))
-        best = np.minimum.reduceat(np.where(strength == np.repeat(top, count), index, len(sr)), starts)
-    row_best = np.full(hh, -1, np.int64)
-    row_best[sr[best]] = best
-    chosen = row_best.copy()
-    if len(starts) < len(sr) and config.continuity_rows > 0:
-        multi = np.zeros(hh, bool)
-        multi[sr[starts[count > 1]]] = True
-        best_col = np.full(hh, np.nan)
-        best_col[sr[best]] = peak[best]
-        many = np.flatnonzero(multi[sr])
-        guide = _running_median(np.where(multi, np.nan, best_col), config.continuity_rows, sr[many])
-        rivals = (strength[many] >= config.ratio * strength[row_best[sr[many]]]) & np.isfinite(guide)
-        if rivals.any():
-            cand = many[rivals]
-            dist = np.abs(peak[cand] - guide[rivals])
-            o = np.lexsort((dist, sr[cand]))
-            firstc = np.ones(len(o), bool)
-            firstc[1:] = sr[cand][o][1:] != sr[cand][o][:-1]
-            win = cand[o[firstc]]
-            chosen[sr[win]] = win
-    sel = chosen[chosen >= 0]
+        sel = np.minimum.reduceat(np.where(strength == np.repeat(top, count), np.arange(len(sr)), len(sr)), starts)
+        if config.continuity_rows > 0:
+            sel = _continuity(sr, peak, strength, starts, count, sel, diff.shape[0], config)
     rows = sr[sel]
-    level = limit[rows, peak[sel]].astype(np.float64) if limit is not None else thr
+    level = lut[back[rows, peak[sel]]].astype(np.float64) if limit is not None else thr
     col, ok = _subpixel(diff, rows, peak[sel], level, config, c0, w)
     col = col + c0
     ok &= (col >= -0.5) & (col <= w - 0.5)
@@ -487,15 +505,46 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     return LineDetection((rows[ok] + r0).astype(np.int64), col[ok], peak_val[sel][ok], width[sel][ok].astype(np.int64), thr)
 
 
+def _continuity(rows: np.ndarray, peak: np.ndarray, strength: np.ndarray, starts: np.ndarray, count: np.ndarray,
+                best: np.ndarray, height: int, config: DetectionConfig) -> np.ndarray:
+    """The run chosen in each row, (len(starts),) int: where a row has several runs (N runs at ``rows``,
+    increasing, ``count`` of them from ``starts`` per row), of those at least ``ratio`` as strong as the
+    row's strongest (``best``) the one whose ``peak`` is nearest to the running median of the peaks of
+    the neighbouring rows with one run (the first of equals; ``best`` where no such row is near)."""
+    group = np.repeat(np.arange(len(starts)), count)  # run -> its row's position
+    multi = count > 1
+    guide_col = np.full(height, np.nan)
+    guide_col[rows[best[~multi]]] = peak[best[~multi]]
+    many = np.flatnonzero(multi[group])
+    guide = _running_median(guide_col, config.continuity_rows, rows[many])
+    rivals = (strength[many] >= config.ratio * strength[best[group[many]]]) & np.isfinite(guide)
+    if not rivals.any():
+        return best
+    cand = many[rivals]
+    dist = np.abs(peak[cand] - guide[rivals])
+    o = np.lexsort((dist, rows[cand]))
+    first = np.ones(len(o), bool)
+    first[1:] = rows[cand][o][1:] != rows[cand][o][:-1]
+    win = cand[o[first]]
+    chosen = best.copy()
+    chosen[group[win]] = win
+    return chosen
+
+
+def _empty(threshold: float) -> LineDetection:
+    return LineDetection(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), threshold)
+
+
 def _supported(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """For peaks at increasing, distinct ``rows`` (N,): how many peaks within ``SUPPORT_ROWS`` rows
     above and below lie within ``SUPPORT_PX`` px per row apart, (N,) int."""
     count = np.zeros(len(rows), np.int64)
     if len(rows) == 0:
         return count
+    at = rows - rows[0] + SUPPORT_ROWS
+    by_row = np.full(int(at[-1]) + SUPPORT_ROWS + 1, np.nan)  # the peak's column per row, NaN: none
+    by_row[at] = cols
     for off in range(1, SUPPORT_ROWS + 1):
         for sign in (-1, 1):
-            want = rows + sign * off
-            idx = np.minimum(np.searchsorted(rows, want), len(rows) - 1)
-            count += (rows[idx] == want) & (np.abs(cols[idx] - cols) <= SUPPORT_PX * off)
+            count += np.abs(by_row[at + sign * off] - cols) <= SUPPORT_PX * off
     return count
