@@ -198,16 +198,10 @@ def otsu_threshold(diff: np.ndarray, *, zeros: int = 0) -> float:
     return float(np.argmax(sigma)) if sigma.max() > 0 else 0.0
 
 
-def _running_median(values: np.ndarray, half: int, at: np.ndarray | None = None) -> np.ndarray:
-    """Median of the finite values within +-half positions (NaN where there are none).
-
-    ``at``: only at these positions (default all), ``(len(at),)``; the same values as at those
-    positions of the whole.
-    """
+def _running_median(values: np.ndarray, half: int, at: np.ndarray) -> np.ndarray:
+    """Median of the finite values within +-half positions of each position ``at`` (M,), NaN where there are none."""
     pad = np.concatenate([np.full(half, np.nan), values, np.full(half, np.nan)])
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
-    if at is not None:
-        win = win[at]
+    win = pad[at[:, None] + np.arange(2 * half + 1)]
     srt = np.sort(win, axis=1)  # NaN last
     count = np.isfinite(srt).sum(axis=1)
     lo = np.clip((count - 1) // 2, 0, None)
@@ -232,8 +226,8 @@ def _subpixel(diff: np.ndarray, rows: np.ndarray, peak: np.ndarray, threshold: f
     offs = np.arange(-h, h + 1)
     cols = peak[:, None] + offs[None, :]
     inside = (cols + col0 >= 0) & (cols + col0 < width)
-    vals = diff[rows[:, None], np.clip(cols, 0, w - 1)].astype(np.float64)
-    vals[~inside | (cols < 0) | (cols >= w)] = 0.0
+    in_crop = (cols >= 0) & (cols < w)  # within the image too
+    vals = np.where(in_crop, np.take(diff, (rows * w)[:, None] + np.clip(cols, 0, w - 1)), 0).astype(np.float64)
     x = offs[None, :].astype(np.float64)
     threshold = np.asarray(threshold, dtype=np.float64).reshape(-1, 1) if np.ndim(threshold) else threshold
     if config.method == "com":
@@ -319,12 +313,12 @@ def _histogram(images: list[np.ndarray], step: int) -> np.ndarray:
     """Counts of the level tuples of every ``step``-th row and column of (h, w) uint8 images, (256,) * len(images) float."""
     n, width, k = images[0].shape[1] // step, images[0].shape[1], len(images)
     sizes, ranges = [256] * k, [0, 256] * k
-    hist = np.zeros(sizes, np.float32)
+    parts = []
     if n:  # the columns 0, step, 2 step, ... are channel 0 of a step-channel view: calcHist reads them in place
-        hist += cv2.calcHist([x[::step, : n * step].reshape(-1, n, step) for x in images], [i * step for i in range(k)], None, sizes, ranges).reshape(sizes)
+        parts.append(cv2.calcHist([x[::step, : n * step].reshape(-1, n, step) for x in images], [i * step for i in range(k)], None, sizes, ranges))
     if n * step < width:  # the last column, when the width is not a multiple of step
-        hist += cv2.calcHist([x[::step, n * step : n * step + 1] for x in images], list(range(k)), None, sizes, ranges).reshape(sizes)
-    return hist
+        parts.append(cv2.calcHist([x[::step, n * step : n * step + 1] for x in images], list(range(k)), None, sizes, ranges))
+    return sum(parts[1:], parts[0]).reshape(sizes)
 
 
 def noise_thresholds(laser: np.ndarray, background: np.ndarray, factor: float, *, step: int = 3) -> np.ndarray:
@@ -454,7 +448,8 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     nz = nz.reshape(-1, 2)
     pc, pr = nz[:, 0].astype(np.int64), nz[:, 1].astype(np.int64)  # row-major order
     if limit is not None:  # those above the threshold of their background level
-        above = diff[pr, pc] > lut[back[pr, pc]]
+        at = pr * diff.shape[1] + pc
+        above = np.take(diff, at) > np.take(lut, np.take(back, at))
         pc, pr = pc[above], pr[above]
         if not len(pc):
             return _empty(thr)
@@ -481,7 +476,7 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
     strength = np.where(inseg, vals, 0).sum(axis=1)
     arg = np.argmax(vals, axis=1)
     peak = sc + arg
-    peak_val = vals[np.arange(len(arg)), arg].astype(np.float64)
+    peak_val = vals.max(axis=1).astype(np.float64)
     # the strongest run of each row (the first of equals); runs come by row, then column
     new_row = np.empty(len(sr), bool)
     new_row[0] = True
@@ -496,7 +491,7 @@ def detect_line(frame: np.ndarray, background: np.ndarray | None = None, *, conf
         if config.continuity_rows > 0:
             sel = _continuity(sr, peak, strength, starts, count, sel, diff.shape[0], config)
     rows = sr[sel]
-    level = lut[back[rows, peak[sel]]].astype(np.float64) if limit is not None else thr
+    level = np.take(lut, np.take(back, rows * cw + peak[sel])).astype(np.float64) if limit is not None else thr
     col, ok = _subpixel(diff, rows, peak[sel], level, config, c0, w)
     col = col + c0
     ok &= (col >= -0.5) & (col <= w - 0.5)
