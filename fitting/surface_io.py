@@ -27,6 +27,7 @@ PathLike = str | os.PathLike[str]
 SURFACE_FORMAT = "lasersurf.bezier_surface"
 SURFACE_VERSION = 2
 MESH_SUFFIXES = (".ply", ".stl", ".obj")
+MESH_FORMATS = tuple(suffix[1:] for suffix in MESH_SUFFIXES)  # the names of lasersurf fit --mesh-format
 
 
 class SurfaceIOError(FittingError, ValueError):

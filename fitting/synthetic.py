@@ -29,8 +29,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
-from scipy.spatial import cKDTree
 
 from lasersurf.fitting.errors import GridError
 from lasersurf.fitting.grid import Grid
@@ -250,6 +248,15 @@ BUILTINS: dict[str, Callable[..., Grid]] = {
 }
 
 
+BUILTIN_PREFIX = "builtin:"
+"""A built-in grid as an input (``lasersurf fit builtin:vase``)."""
+
+
+def input_names() -> str:
+    """The built-in grids as inputs: ``builtin:sphere, builtin:cylinder, ...``."""
+    return ", ".join(BUILTIN_PREFIX + name for name in BUILTINS)
+
+
 def builtin(name: str, **options) -> Grid:
     """The built-in grid called ``name`` (a key of :data:`BUILTINS`) with keyword ``options``.
 
@@ -311,6 +318,8 @@ def vase_distance(
     The problem reduces to the distance from ``(rho, z)`` to the profile curve ``(r(s), s)``: seeded
     from 4097 profile samples, then refined by safeguarded Newton steps on ``s``.
     """
+    from scipy.spatial import cKDTree  # here: naming the built-ins (`fit --help`) loads no scipy
+
     shape: dict[str, Any] = {"height": height, "radius": radius, "bulge": bulge, "bumps": bumps,
                              "bump_amplitude": bump_amplitude}
     p = np.asarray(points, dtype=np.float64)
@@ -387,6 +396,8 @@ def _finish(
 
 def _blob_mask(shape: tuple[int, int], fraction: float, periodic: bool, gen: np.random.Generator) -> np.ndarray:
     """``(R, C) bool``: exactly ``round(fraction R C)`` samples (at most all but one), in blobs."""
+    from scipy.ndimage import gaussian_filter
+
     total = shape[0] * shape[1]
     count = min(int(round(fraction * total)), total - 1)
     mask = np.zeros(total, dtype=bool)

@@ -13,11 +13,11 @@ import math
 from dataclasses import asdict
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lasersurf.fitting import FitOptions, FitResult, Grid, LevelStats, fit
+from lasersurf.fitting import FitOptions, Grid
 from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.fitting.errors import FitParameterError
 from lasersurf.fitting.limits import MAX_MESH_VERTICES
@@ -26,23 +26,18 @@ from lasersurf.fitting.grid_io import read_grid
 from lasersurf.fitting.preview import write_preview
 from lasersurf.fitting.step_export import require_occt, write_step
 from lasersurf.fitting.surface_io import write_mesh, write_surface_json, write_surface_obj
-from lasersurf.fitting.synthetic import BUILTINS, builtin
+from lasersurf.fitting.synthetic import BUILTIN_PREFIX, builtin
+
+if TYPE_CHECKING:
+    from lasersurf.fitting import FitResult, LevelStats
 
 log = logging.getLogger("lasersurf")
-
-BUILTIN_PREFIX = "builtin:"
-MESH_FORMATS = ("ply", "stl", "obj")
-
 
 def load_input(spec: str) -> Grid:
     """A grid from a ``.npz`` / range-grid ``.ply`` path or ``builtin:NAME`` (synthetic)."""
     if spec.startswith(BUILTIN_PREFIX):
         return builtin(spec[len(BUILTIN_PREFIX):])
     return read_grid(spec)
-
-
-def input_names() -> str:
-    return ", ".join(BUILTIN_PREFIX + name for name in BUILTINS)
 
 
 def log_level(stats: LevelStats) -> None:
@@ -75,6 +70,8 @@ def fit_grid(
 ) -> tuple[FitResult, dict[str, Any]]:
     """Fit ``grid``; write surface.json, surface.obj, the mesh, preview.png (and surface.step);
     return the result and the fit report (``warning`` set when samples remain over the threshold)."""
+    from lasersurf.fitting import fit  # here: scipy.sparse and scipy.ndimage load when a fit runs
+
     if step_file:
         require_occt()  # the missing extra is said before the fit, not after
     if close:

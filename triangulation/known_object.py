@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from lasersurf.triangulation.errors import TriangulationError
 
@@ -83,6 +82,8 @@ def _cylinder_residuals(x: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares sphere (geometric distance; algebraic start): centre (3,), radius, mm."""
+    from scipy.optimize import least_squares  # here: the configuration parses --check without scipy
+
     p = np.asarray(points, dtype=np.float64)
     a = np.c_[2 * p, np.ones(len(p))]
     sol = np.linalg.lstsq(a, (p**2).sum(axis=1), rcond=None)[0]
@@ -93,6 +94,8 @@ def fit_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 def fit_cylinder(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares cylinder with its axis near z: a point of the axis at z = 0, the unit axis, the radius."""
+    from scipy.optimize import least_squares
+
     p = np.asarray(points, dtype=np.float64)
     # start: the vertical axis through the least-squares circle of the points' (x, y)
     a = np.c_[2 * p[:, :2], np.ones(len(p))]

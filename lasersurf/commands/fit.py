@@ -8,8 +8,9 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
-from lasersurf.fitting import FitOptions
-from lasersurf.fitting_outputs import MESH_FORMATS, check_mesh_step, fit_grid, input_names, load_input, write_report
+from lasersurf.fitting.options import FitOptions
+from lasersurf.fitting.surface_io import MESH_FORMATS
+from lasersurf.fitting.synthetic import input_names
 
 EPILOG = """examples:
   lasersurf fit builtin:sphere -o out/sphere --threshold 0.05
@@ -76,6 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.fitting_outputs import check_mesh_step, fit_grid, load_input, write_report  # late: the fit's outputs
     from lasersurf.output_folder import claim, fit_owner  # late: the session reader (OpenCV)
     from lasersurf.scanning import POISSON_FILE, check_grid_poisson, write_grid_poisson  # late: open3d (Poisson meshing)
 
