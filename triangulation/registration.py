@@ -28,15 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import open3d as o3d
-from scipy.spatial import cKDTree
 
 from lasersurf.triangulation.errors import TriangulationError
 
-reg = o3d.pipelines.registration
+if TYPE_CHECKING:  # open3d and scipy.spatial are imported where used: `merge --help` loads neither
+    import open3d as o3d
 
 
 class RegistrationError(TriangulationError, ValueError):
@@ -127,14 +126,18 @@ def _cloud(points: np.ndarray, normals: np.ndarray, name: str) -> o3d.geometry.P
         raise RegistrationError(f"{name}: expected at least {MIN_POINTS} points to register, got {len(p)}")
     if n.shape != p.shape or not (np.isfinite(p).all() and np.isfinite(n).all()):
         raise RegistrationError(f"{name}: expected finite points with one normal each, got {p.shape} and {n.shape}")
+    import open3d as o3d
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
     cloud.normals = o3d.utility.Vector3dVector(n)
     return cloud
 
 
 def _features(cloud: o3d.geometry.PointCloud, voxel: float) -> Any:
+    import open3d as o3d
+
     search = o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel, max_nn=100)
-    return reg.compute_fpfh_feature(cloud, search)  # type: ignore[call-arg]  # stubs: indices is optional (all points)
+    return o3d.pipelines.registration.compute_fpfh_feature(cloud, search)  # type: ignore[call-arg]  # stubs: indices is optional (all points)
 
 
 def register(
@@ -160,6 +163,9 @@ def register(
     RegistrationError
         Too few points, missing normals, or the result overlaps less than ``min_overlap``.
     """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
     opt = options or RegistrationOptions()
     source = _cloud(source_points, source_normals, "source")
     target = _cloud(target_points, target_normals, "target")
@@ -200,6 +206,8 @@ def _plane_rms(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud,
                distance: float) -> float:
     """RMS distance of the moved source points to the tangent planes of their nearest target points
     within ``distance``, mm."""
+    from scipy.spatial import cKDTree
+
     p, _ = transform_cloud(transform, np.asarray(source.points), np.asarray(source.normals))
     q, n = np.asarray(target.points), np.asarray(target.normals)
     d, idx = cKDTree(q).query(p, distance_upper_bound=distance)

@@ -8,8 +8,6 @@ from pathlib import Path
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options
-from lasersurf.output_folder import claim
-from lasersurf.merging import MergeInputError, merge_scans
 from lasersurf.triangulation.registration import RegistrationOptions
 
 EPILOG = """examples:
@@ -73,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.merging import MergeInputError, merge_scans  # late: open3d and the pipeline load when it runs
+    from lasersurf.output_folder import claim
+
     if len(args.scans) < 2:
         raise MergeInputError(f"expected two or more SCAN folders to merge, got {len(args.scans)}")
     folder = claim(args.output, None, overwrite=args.overwrite, inputs=args.scans)
