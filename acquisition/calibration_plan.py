@@ -19,6 +19,10 @@ import math
 
 from lasersurf.acquisition.plan import MAX_STEPS, PlanError, ScanPlan
 
+KINDS = ("intrinsics", "lasers", "platform", "all")
+"""The calibrations (``lasersurf calibrate WHAT``): the camera's intrinsics (held views), the laser
+planes or the turntable (platform; turntable plan), or all three."""
+
 TURNTABLE_START_DEG = -60.0
 TURNTABLE_END_DEG = 60.0
 TURNTABLE_STEP_DEG = 10.0

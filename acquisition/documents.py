@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-from importlib import metadata
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
@@ -45,6 +44,8 @@ class SessionFormatError(SessionError, ValueError):
 
 def software_version() -> str:
     """Installed version of lasersurf ("unknown" when run from an uninstalled checkout)."""
+    from importlib import metadata  # here: it loads the email parser, ~0.02 s of every --help
+
     try:
         return metadata.version(SOFTWARE)
     except metadata.PackageNotFoundError:

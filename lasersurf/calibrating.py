@@ -31,7 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from lasersurf.acquisition.calibration_plan import turntable_plan
+from lasersurf.acquisition.calibration_plan import KINDS, turntable_plan
 from lasersurf.acquisition.documents import Event
 from lasersurf.acquisition.runner import ScanRunner
 from lasersurf.acquisition.session import SessionReader, SessionRecorder, record_held_views
@@ -55,7 +55,6 @@ from lasersurf.triangulation.rig import CameraModel, read_calibration
 
 log = logging.getLogger("lasersurf")
 
-KINDS = ("intrinsics", "lasers", "platform", "all")
 STAND_OFFSET_MM = 25.0
 """The simulated pattern's printed face stands this far in front of the axis (toward the camera)."""
 STAND_LIFT_MM = 2.0

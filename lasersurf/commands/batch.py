@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 
 from lasersurf.commands import HELP
 from lasersurf.commands.options import Overrides, add_config_options, config_from_args, rig_from
-from lasersurf.config import load_config
 from lasersurf.simulators.webcam import NOISES
 
 if TYPE_CHECKING:
@@ -132,6 +131,7 @@ def cluster_options(args: argparse.Namespace) -> ClusterOptions:
 def run_replay(args: argparse.Namespace) -> int:
     from lasersurf.batch.runner import run_batch  # late: dask, the stages and the fit load only when run
     from lasersurf.batch.tasks import replay_tasks
+    from lasersurf.config import load_config
 
     config = load_config(args.config) if args.config is not None else None
     tasks = replay_tasks(args.sessions, config=config, overrides=Overrides.from_args(args),

@@ -7,10 +7,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from lasersurf.calibrating import KINDS, CalibrateOptions, PatternSpec, calibrate
+from lasersurf.acquisition.calibration_plan import KINDS
 from lasersurf.commands import HELP
 from lasersurf.commands.options import add_output_options, effect_list
-from lasersurf.config import ConfigError, load_config
 from lasersurf.simulators.webcam import EFFECTS, NOISES
 
 EPILOG = """examples:
@@ -66,6 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lasersurf.calibrating import CalibrateOptions, PatternSpec, calibrate  # late: the stages load when it runs
+    from lasersurf.config import ConfigError, load_config
+
     config = load_config(args.config)
     config = config.override("board", port=args.port).override("camera", device=args.camera)
     config = config.override("simulation", noise=args.noise, seed=args.seed, preset=args.preset,

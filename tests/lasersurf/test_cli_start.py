@@ -10,7 +10,8 @@ import pytest
 
 from lasersurf.cli import COMMANDS, main
 
-HEAVY = ("open3d", "matplotlib", "scipy.spatial", "dask", "distributed", "uvicorn", "starlette")
+HEAVY = ("open3d", "matplotlib", "scipy", "dask", "distributed", "uvicorn", "starlette")
+# cv2.aruco is not among them: OpenCV's contrib build registers it (and every other cv2 module) on import cv2
 
 
 def _loaded_after(code: str) -> set[str]:
@@ -33,12 +34,30 @@ def test_the_top_level_help_imports_no_command():
     assert not {m for m in loaded if m.startswith("lasersurf.commands.")}
 
 
-@pytest.mark.parametrize("name", ["scan", "replay", "serve", "detect", "info", "sim-board"])
-def test_the_help_of_a_command_that_needs_no_stage_defaults_loads_none(name):
+def _loaded_by_help(name: str) -> set[str]:
     code = ("import contextlib, io\nfrom lasersurf.cli import main\n"
             f"with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n    main([{name!r}, '--help'])")
-    loaded = _loaded_after(code)
-    assert not loaded & {*HEAVY, "scipy", "lasersurf.fitting", "lasersurf.scanning"}
+    return _loaded_after(code)
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_the_help_of_every_command_loads_no_heavy_library(name):
+    loaded = _loaded_by_help(name)
+    assert f"lasersurf.commands.{name.replace('-', '_')}" in loaded
+    # nor the wiring that joins the stages: each command imports it in its run
+    assert not loaded & {*HEAVY, "lasersurf.config", "lasersurf.output_folder", "lasersurf.scanning",
+                         "lasersurf.fitting_outputs", "lasersurf.calibrating", "lasersurf.merging"}
+
+
+@pytest.mark.parametrize("name", [name for name in COMMANDS if name != "fit"])
+def test_the_help_of_a_command_with_no_fit_defaults_loads_no_fitting(name):
+    assert not {m for m in _loaded_by_help(name) if m.startswith("lasersurf.fitting")}
+
+
+def test_the_help_of_fit_loads_its_options_not_the_fit():
+    loaded = _loaded_by_help("fit")
+    assert "lasersurf.fitting.options" in loaded
+    assert not loaded & {"lasersurf.fitting.adaptive", "lasersurf.fitting.least_squares", "lasersurf.fitting.grid_io"}
 
 
 def test_the_top_level_help_lists_every_command(capsys):
