@@ -4,7 +4,8 @@ Run: ``.venv/bin/python -m benchmarks startup_bench``. Each command line runs in
 (``python -m lasersurf ...``), interleaved with the baseline ``python -c "import numpy, cv2"`` so
 both see the same load; the figures are the best of ``REPEATS`` runs of each, wall time and CPU
 time (user + system of the child: on a shared, loaded machine the steadier of the two), and the
-ratios best to best (target: <= 1.5x for every command).
+ratios best to best, each command line's against the ``REPEATS`` baseline runs paired with it (a
+best of all the baseline runs would be a best of more tries; target: <= 1.5x for every command).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 
 from lasersurf.cli import COMMANDS
 
-REPEATS = 5
+REPEATS = 10
 TARGET = 1.5
 BASELINE = "python -c 'import numpy, cv2'"
 
@@ -38,25 +39,28 @@ def main() -> dict:
     lines |= {f"lasersurf {name} --help": ["-m", "lasersurf", name, "--help"] for name in COMMANDS}
     baseline = ["-c", "import numpy, cv2"]
     load = os.getloadavg()[0]
-    times: dict[str, list[tuple[float, float]]] = {"baseline": [], **{k: [] for k in lines}}
+    # per command line, (baseline, command) pairs run one after the other: each command's ratio is to the
+    # best of the REPEATS baseline runs paired with it (the same number of tries, under the same load)
+    pairs: dict[str, list[tuple[tuple[float, float], tuple[float, float]]]] = {k: [] for k in lines}
     for _ in range(REPEATS):
         for key, args in lines.items():
-            times["baseline"].append(_seconds(baseline))
-            times[key].append(_seconds(args))
-    wall0 = min(w for w, _ in times["baseline"])
-    cpu0 = min(c for _, c in times["baseline"])
-    print(f"load {load:.1f} -> {os.getloadavg()[0]:.1f}; best of {REPEATS}, wall and CPU seconds")
-    print(f"  {BASELINE:28s} wall {wall0:5.2f} s (max {max(w for w, _ in times['baseline']):.2f})"
-          f"  CPU {cpu0:5.2f} s")
-    results = {"baseline_wall_s": wall0, "baseline_cpu_s": cpu0, "load": load, "target_ratio": TARGET, "commands": {}}
-    for key in lines:
-        wall = min(w for w, _ in times[key])
-        cpu = min(c for _, c in times[key])
+            pairs[key].append((_seconds(baseline), _seconds(args)))
+    every = [b for runs in pairs.values() for b, _ in runs]
+    print(f"load {load:.1f} -> {os.getloadavg()[0]:.1f}; best of {REPEATS}, wall and CPU seconds, ratios to the "
+          f"best of the {REPEATS} baseline runs paired with each command line")
+    print(f"  {BASELINE:28s} wall {min(w for w, _ in every):5.2f} s (max {max(w for w, _ in every):.2f})"
+          f"  CPU {min(c for _, c in every):5.2f} s  (best of all {len(every)} runs)")
+    results = {"baseline_wall_s": min(w for w, _ in every), "baseline_cpu_s": min(c for _, c in every), "load": load,
+               "repeats": REPEATS, "target_ratio": TARGET, "commands": {}}
+    for key, runs in pairs.items():
+        wall0, cpu0 = min(b[0] for b, _ in runs), min(b[1] for b, _ in runs)
+        wall, cpu = min(r[0] for _, r in runs), min(r[1] for _, r in runs)
         over = "" if max(wall / wall0, cpu / cpu0) <= TARGET else "  over target"
-        results["commands"][key] = {"wall_s": wall, "max_wall_s": max(w for w, _ in times[key]), "cpu_s": cpu,
+        results["commands"][key] = {"wall_s": wall, "max_wall_s": max(r[0] for _, r in runs), "cpu_s": cpu,
+                                    "baseline_wall_s": wall0, "baseline_cpu_s": cpu0,
                                     "wall_ratio": wall / wall0, "cpu_ratio": cpu / cpu0}
-        print(f"  {key:28s} wall {wall:5.2f} s (max {max(w for w, _ in times[key]):.2f}) {wall / wall0:4.1f}x"
-              f"  CPU {cpu:5.2f} s {cpu / cpu0:4.1f}x{over}")
+        print(f"  {key:28s} wall {wall:5.2f} s (max {max(r[0] for _, r in runs):.2f}) {wall / wall0:4.1f}x"
+              f"  CPU {cpu:5.2f} s {cpu / cpu0:4.1f}x  (baseline {wall0:.2f} / {cpu0:.2f} s){over}")
     return results
 
 
