@@ -72,6 +72,7 @@ from lasersurf.acquisition.limits import (
     max_png_bytes,
 )
 from lasersurf.acquisition.plan import PlanError, ScanPlan
+from lasersurf.acquisition.png_frames import decode_unfiltered
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +84,9 @@ PNG_COMPRESSION = 1  # zlib level: fast; PNG stays lossless at any level
 # strategy and ~15 % less CPU to encode and to decode; on noiseless frames smaller still (0.06 against
 # 0.09 MB), where Huffman-only (as small on noise) is 5x larger (benchmarks/frames_bench.py)
 PNG_STRATEGY = cv2.IMWRITE_PNG_STRATEGY_RLE
+# every row unfiltered: on noisy frames within 1 % of the size of libpng's per-row choice, encoded in
+# ~half its CPU time, and decoded by png_frames.decode_unfiltered in ~a third of OpenCV's
+PNG_FILTER = cv2.IMWRITE_PNG_FILTER_NONE
 LOAD_THREADS = 2  # frames read, hash-checked and decoded ahead of the consumer (both release the GIL)
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 NOTHING_RECORDED = ("{directory}: no scan was recorded here (it stopped before its start document); start the scan "
@@ -118,12 +122,13 @@ def encode_frame(image: np.ndarray, *, compression: int = PNG_COMPRESSION) -> tu
     image : (H, W, 3) uint8
         BGR frame.
     compression : int
-        zlib level 0..9 (speed against size; the pixels are the same), with :data:`PNG_STRATEGY`.
+        zlib level 0..9 (speed against size; the pixels are the same), with :data:`PNG_STRATEGY` and
+        :data:`PNG_FILTER`.
     """
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise RecorderError(f"frame: expected an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
     ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(compression),
-                                           cv2.IMWRITE_PNG_STRATEGY, PNG_STRATEGY])
+                                           cv2.IMWRITE_PNG_STRATEGY, PNG_STRATEGY, cv2.IMWRITE_PNG_FILTER, PNG_FILTER])
     if not ok:
         raise RecorderError(f"frame: cv2.imencode could not encode a {image.shape} image as PNG")
     data = buf.tobytes()
@@ -585,7 +590,9 @@ class SessionReader:
                                      f"{self._size_seen[0]} x {self._size_seen[1]}")
         _check_frame_size(size, what=what)
         self._size_seen = size
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        image = decode_unfiltered(data)  # the recorder's unfiltered PNG, fast; else OpenCV decodes or refuses
+        if image is None:
+            image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             got = "undecodable bytes" if image is None else f"{image.shape} {image.dtype}"
             raise SessionFormatError(f"{where}: frame {event.frame!r}: expected a 3-channel 8-bit PNG, got {got}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -9,6 +10,7 @@ import threading
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -23,6 +25,7 @@ from lasersurf.acquisition.documents import (
     to_line,
 )
 from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition.png_frames import decode_unfiltered
 from lasersurf.acquisition.session import (
     JOURNAL,
     FrameHashError,
@@ -102,6 +105,21 @@ def test_replay_feeds_the_same_documents_with_frames(tmp_path: Path) -> None:
     for live, again in zip(docs, seen, strict=True):
         if isinstance(live, Event):
             assert np.array_equal(live.image, again.image) and live.png == again.png
+
+
+def test_frames_recorded_with_filtered_rows_read_back_identical(tmp_path: Path) -> None:
+    """Sessions recorded before the recorder wrote unfiltered rows: libpng's filters, OpenCV decodes."""
+    docs = _documents()
+    for i, doc in enumerate(docs[1:-1], 1):
+        ok, buf = cv2.imencode(".png", doc.image, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                                   cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+        assert ok and decode_unfiltered(buf.tobytes()) is None  # not the fast decoder's kind
+        docs[i] = replace(doc, png=buf.tobytes(), sha256=hashlib.sha256(buf.tobytes()).hexdigest())
+    _record(tmp_path / "s", docs)
+    seen: list = []
+    replay(tmp_path / "s", [seen.append])
+    for live, again in zip(docs[1:-1], seen[1:-1], strict=True):
+        assert np.array_equal(again.image, live.image) and again.png == live.png
 
 
 def test_torn_last_line_is_dropped_and_cut_before_appending(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
