@@ -69,15 +69,20 @@ def decode_unfiltered(data: bytes) -> np.ndarray | None:
         pos = end
     stride = 1 + 3 * width
     inflater = isal_zlib.decompressobj()
-    try:
-        rows = inflater.decompress(b"".join(idat), height * stride + 1)
+    try:  # the first row alone first: a file with filtered rows is told (and declined) before it is inflated
+        first = inflater.decompress(b"".join(idat), stride)
+        if len(first) != stride or first[0] != 0:
+            return None
+        rest = inflater.decompress(inflater.unconsumed_tail, (height - 1) * stride + 1)
     except isal_zlib.error:  # type: ignore[misc]  # isal's stub declares the class an Exception instance
         return None
-    if len(rows) != height * stride or not inflater.eof or inflater.unused_data:
+    if len(rest) != (height - 1) * stride or not inflater.eof or inflater.unused_data:
         return None
-    raw = np.frombuffer(rows, np.uint8).reshape(height, stride)
-    if raw[:, 0].any():  # a row with a filter
+    rows = np.frombuffer(rest, np.uint8).reshape(height - 1, stride)
+    if rows[:, 0].any():  # a row with a filter
         return None
     image = np.empty((height, width, 3), np.uint8)
-    cv2.cvtColor(raw[:, 1:].reshape(height, width, 3), cv2.COLOR_RGB2BGR, dst=image)
+    for target, raw in ((image[:1], np.frombuffer(first, np.uint8)[None]), (image[1:], rows)):
+        if len(raw):
+            cv2.cvtColor(raw[:, 1:].reshape(len(raw), width, 3), cv2.COLOR_RGB2BGR, dst=target)
     return image
