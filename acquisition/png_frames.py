@@ -1,7 +1,7 @@
 """A fast decoder for the PNG files the recorder writes: 8-bit RGB, every row unfiltered.
 
 The recorder (:func:`lasersurf.acquisition.session.encode_frame`) writes every row with PNG
-filter type 0 (None): on a camera's noisy frames the other filters save under 1 % (noise has no
+filter type 0 (None): on a camera's noisy frames the other filters save 1-3 % (noise has no
 neighbour to predict it from), and then the image data is the zlib stream of the raw rows, which
 ISA-L's inflate decodes ~3.5x faster than the zlib that OpenCV's libpng uses
 (``benchmarks/frames_bench.py``). :func:`decode_unfiltered` does only that case and gives the

@@ -84,7 +84,7 @@ PNG_COMPRESSION = 1  # zlib level: fast; PNG stays lossless at any level
 # strategy and ~15 % less CPU to encode and to decode; on noiseless frames smaller still (0.06 against
 # 0.09 MB), where Huffman-only (as small on noise) is 5x larger (benchmarks/frames_bench.py)
 PNG_STRATEGY = cv2.IMWRITE_PNG_STRATEGY_RLE
-# every row unfiltered: on noisy frames within 1 % of the size of libpng's per-row choice, encoded in
+# every row unfiltered: on noisy frames 1-3 % larger than with libpng's per-row choice, encoded in
 # ~half its CPU time, and decoded by png_frames.decode_unfiltered in ~a third of OpenCV's
 PNG_FILTER = cv2.IMWRITE_PNG_FILTER_NONE
 LOAD_THREADS = 2  # frames read, hash-checked and decoded ahead of the consumer (both release the GIL)
