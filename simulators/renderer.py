@@ -4,8 +4,10 @@ One primary ray per pixel through the *distorted* camera model (the per-pixel di
 undistorting the pixel grid once; they are cached per camera model). Geometry is split in two
 ray-casting scenes: *static* (platform, background, targets fixed in the camera frame) is cast once
 when the renderer is built; *rotating* (the object, targets standing on the turntable) is cast per
-frame, only for the pixels whose rays meet the bounding cylinder of the rotating geometry, with the
-rays turned into the object frame (so the scene itself never has to be rebuilt).
+table angle, only for the pixels whose rays meet the bounding cylinder of the rotating geometry,
+with the rays turned into the object frame (so the scene itself never has to be rebuilt). The
+frames of one angle (a scan step's background, each laser, the frames it discards) share that cast,
+the ambient layer and each set of lasers' layer: the last angle's are kept.
 
 Shading: ambient light times albedo (with a mild view-dependent term), plus per laser a Gaussian
 sheet profile across the laser's centre plane, Lambert's cosine toward the laser source and a shadow
@@ -152,6 +154,19 @@ class _Hits:
     surface: np.ndarray  # (M,) index into Renderer._placed
 
 
+@dataclass(frozen=True, eq=False)
+class _AngleView:
+    """What the frames at one table angle share: the rotating geometry's primary-ray hits (albedo
+    anti-aliased), the pixels they cover, the ambient layer, and the radiance of each set of lasers
+    rendered there (keyed by the sorted laser indices)."""
+
+    angle_deg: float
+    hits: _Hits
+    covered: np.ndarray  # (H * W,) bool
+    ambient: np.ndarray  # (H, W, 3) float32, read-only
+    radiance: dict[tuple[int, ...], Radiance]
+
+
 class Renderer:
     """Renders frames of a scene seen by a simulated rig.
 
@@ -188,6 +203,7 @@ class Renderer:
         self._gid_map = {k: np.array(v + [-1], dtype=np.int64) for k, v in self._gid.items()}
         self._has_rotating = bool(self._gid[True])
         self._noise_bank: np.ndarray | None = None
+        self._view: _AngleView | None = None
         self._prepare_static()
         self._prepare_rotating_mask()
 
@@ -469,11 +485,26 @@ class Renderer:
         """Noise-free light of one frame as its ambient and laser layers (see :class:`Radiance`).
 
         The laser layer holds the lasers' diffuse light, their specular glints and speckle, and
-        the scattered halo (``SimParams.effects``).
+        the scattered halo (``SimParams.effects``). Both layers are read-only: the frames of one
+        table angle share them (:class:`_AngleView`).
         """
-        lasers = sorted(set(lasers_on))
+        lasers = tuple(sorted(set(lasers_on)))
         for index in lasers:
             self.sim.rig.laser(index)  # raises for an unknown laser
+        view = self._angle_view(angle_deg)
+        radiance = view.radiance.get(lasers)
+        if radiance is None:
+            radiance = Radiance(view.ambient, self._laser_layer(view, lasers))
+            view.radiance[lasers] = radiance
+        return radiance
+
+    def _angle_view(self, angle_deg: float) -> _AngleView:
+        """The rotating geometry's hits and the ambient layer at ``angle_deg`` (the last angle's
+        are kept: a scan step's frames, background and each laser, and their discarded frames,
+        share them)."""
+        view = self._view
+        if view is not None and type(view.angle_deg) is type(angle_deg) and view.angle_deg == angle_deg:
+            return view
         img = self._static_ambient.copy()
         rot = self._rotating_hits(angle_deg)
         if len(rot.index):
@@ -481,7 +512,16 @@ class Renderer:
             img[rot.index] = self._shade_ambient(rot, self._dirs[rot.index])
         covered = np.zeros(self._n, bool)
         covered[rot.index] = True
-        laser = np.zeros_like(img)
+        ambient = img.reshape(self._h, self._w, 3)
+        ambient.setflags(write=False)
+        view = _AngleView(angle_deg, rot, covered, ambient, {})
+        self._view = view
+        return view
+
+    def _laser_layer(self, view: _AngleView, lasers: tuple[int, ...]) -> np.ndarray:
+        """The laser layer (H, W, 3) float32 (read-only) of ``lasers`` at the view's angle."""
+        angle_deg, rot, covered = view.angle_deg, view.hits, view.covered
+        laser = np.zeros((self._n, 3), np.float32)
         for index in lasers:
             sidx, scontrib, spts = self._static_laser[index]
             keep = ~covered[sidx]
@@ -494,7 +534,8 @@ class Renderer:
         fx = self.sim.params.effects
         if fx.scatter > 0 and lasers:
             layer = layer * np.float32(1.0 - fx.scatter) + wide_blur(layer, fx.scatter_sigma) * np.float32(fx.scatter)
-        return Radiance(img.reshape(self._h, self._w, 3), layer)
+        layer.setflags(write=False)
+        return layer
 
     def render_linear(self, angle_deg: float, lasers_on: Iterable[int] = ()) -> np.ndarray:
         """Noise-free linear radiance of one frame, in digital numbers at the nominal exposure.

@@ -10,8 +10,9 @@ import open3d as o3d
 import pytest
 
 from lasersurf.simulators.renderer import Renderer, RenderError, pixel_rays
-from lasersurf.simulators.scene import Scene, SceneError, cylinder, make_object, sphere, vase
-from lasersurf.simulators.simrig import ciclop_small
+from lasersurf.simulators.scene import Scene, SceneError, cylinder, make_object, sphere, vase, webcam_object
+from lasersurf.simulators.simrig import ciclop, ciclop_small
+from lasersurf.simulators.webcam import simulation_effects
 from lasersurf.triangulation.rig import RigModel
 
 
@@ -160,6 +161,31 @@ def test_saturation_blur_and_lasers_off() -> None:
     assert img[..., 2].max() == 255
     blurred = Renderer(scene, rig.with_params(blur_sigma=1.5)).render(0.0, {1})
     assert blurred[..., 2].max() < r.render(0.0, {1})[..., 2].max()
+
+
+@pytest.mark.parametrize("noise", ["default", "webcam"])
+def test_frames_sharing_an_angle_equal_frames_rendered_alone(noise: str) -> None:
+    """The frames of one table angle share its cast, ambient layer and laser layers: each must be
+    bit-identical to the frame a new renderer makes of it first (speckle, scatter, texture and
+    gloss included with the webcam effects), and the shared layers cannot be written to."""
+    effects = simulation_effects(noise)
+    rig = ciclop(0.25).with_params(effects=effects)
+    scene = Scene(object=webcam_object("vase", 60.0, effects))
+    # a scan step's order (background, laser 1 and its discarded frame, laser 2 and its), both
+    # lasers at once, the next step, a step seen again after another
+    frames = [(0.0, ()), (0.0, (1,)), (0.0, (1,)), (0.0, (2,)), (0.0, (2,)), (0.0, (1, 2)),
+              (3.0, (2,)), (3.0, ()), (0.0, (1,)), (183.6, (2, 1))]
+    shared = Renderer(scene, rig)
+    for k, (angle, lasers) in enumerate(frames):
+        got = shared.render_radiance(angle, lasers)
+        fresh = Renderer(scene, rig)
+        alone = fresh.render_radiance(angle, lasers)
+        np.testing.assert_array_equal(got.ambient, alone.ambient)
+        np.testing.assert_array_equal(got.laser, alone.laser)
+        assert not got.ambient.flags.writeable and not got.laser.flags.writeable
+        np.testing.assert_array_equal(shared.expose(got, k), fresh.expose(alone, k))
+    assert np.any(shared.render_radiance(0.0, (1,)).laser != shared.render_radiance(0.0, (2,)).laser)
+    assert np.any(shared.render_radiance(0.0).ambient != shared.render_radiance(3.0).ambient)
 
 
 def test_rig_toml_and_unknown_laser(vase_renderer: Renderer) -> None:
