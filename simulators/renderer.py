@@ -203,6 +203,7 @@ class Renderer:
         self._gid_map = {k: np.array(v + [-1], dtype=np.int64) for k, v in self._gid.items()}
         self._has_rotating = bool(self._gid[True])
         self._noise_bank: np.ndarray | None = None
+        self._read_noise_bank: np.ndarray | None = None
         self._view: _AngleView | None = None
         self._prepare_static()
         self._prepare_rotating_mask()
@@ -592,9 +593,9 @@ class Renderer:
                 raise RenderError("rng: the rig has sensor noise, so expose() needs a seed or a numpy Generator")
             rng = np.random.default_rng(rng)
             flat = img.reshape(-1)
-            bank = self._bank()
+            bank = self._read_noise()
             start = int(rng.integers(0, len(bank) - flat.size + 1))
-            chunk = bank[start : start + flat.size] * np.float32(p.noise_sigma)
+            chunk = bank[start : start + flat.size]
             if rng.integers(0, 2):
                 flat += chunk
             else:
@@ -654,6 +655,13 @@ class Renderer:
             gen = np.random.default_rng(self.sim.params.noise_seed)
             self._noise_bank = gen.standard_normal(2 * self._n * 3, dtype=np.float32)
         return self._noise_bank
+
+    def _read_noise(self) -> np.ndarray:
+        """:meth:`_bank` times the read noise sigma, float32 (multiplied once, not per frame: the
+        same products)."""
+        if self._read_noise_bank is None:
+            self._read_noise_bank = self._bank() * np.float32(self.sim.params.noise_sigma)
+        return self._read_noise_bank
 
     def render(self, angle_deg: float, lasers_on: Iterable[int] = (),
                rng: int | np.random.Generator | None = None) -> np.ndarray:
