@@ -4,21 +4,26 @@ It implements :class:`lasersurf.acquisition.camera.Camera`. Each :meth:`Simulate
 the exposure time on the board's clock (advancing it), samples the table state at several times
 within the exposure and, if anything changed (the table moved, a laser switched), averages renders
 at those times: a frame taken while the table turns is motion-blurred, and flagged in its metadata,
-so a scan runner that does not wait for the motion to end is caught.
+so a scan runner that does not wait for the motion to end is caught. The same light, noise
+state and exposure as the last read's give that read's frame again without exposing it anew (a
+runner's discarded frame after a laser change and the frame it then keeps, with the noise seeded
+per table state: :class:`~lasersurf.simulators.rig_session.StateSeededCamera`).
 """
 
 from __future__ import annotations
 
 import functools
 import operator
+from collections.abc import Mapping
 from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
 from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, TableSource
 from lasersurf.acquisition.clock import Clock
 from lasersurf.simulators.errors import SimulatorError
-from lasersurf.simulators.renderer import Renderer
+from lasersurf.simulators.renderer import Radiance, Renderer
 
 
 class SimulatedCameraError(SimulatorError, ValueError):
@@ -52,6 +57,8 @@ class SimulatedCamera:
         self._settings = CameraSettings(width=cam.width, height=cam.height, exposure=renderer.sim.params.exposure, gain=1.0)
         self._open = False
         self.frames_read = 0
+        # the last exposure: light, noise state before, exposure, a copy of the frame, noise state after
+        self._last: tuple[Radiance, Mapping[str, Any], float, np.ndarray, Mapping[str, Any]] | None = None
 
     @property
     def clock(self) -> Clock:
@@ -123,7 +130,7 @@ class SimulatedCamera:
         else:
             linear = self.renderer.render_radiance(states[0].angle_deg, states[0].lasers_on)
         scale = float(self._settings.gain) * exposure
-        image = self.renderer.expose(linear, self.rng, exposure=scale)
+        image = self._expose(linear, scale)
         mid = states[1 + self.blur_samples // 2]
         self.frames_read += 1
         meta = {
@@ -136,3 +143,16 @@ class SimulatedCamera:
             "index": self.frames_read - 1,
         }
         return Frame(image, self.clock.now(), MappingProxyType(meta))
+
+    def _expose(self, linear: Radiance, scale: float) -> np.ndarray:
+        """``renderer.expose(linear, self.rng, exposure=scale)``, or a copy of the last read's frame
+        when its light (the same object: the renderer's are read-only), noise state and exposure
+        were these (the noise generator is then left as that exposure left it)."""
+        before = self.rng.bit_generator.state
+        last = self._last
+        if last is not None and last[0] is linear and last[1] == before and last[2] == scale:
+            self.rng.bit_generator.state = last[4]
+            return last[3].copy()
+        image = self.renderer.expose(linear, self.rng, exposure=scale)
+        self._last = (linear, before, scale, image.copy(), self.rng.bit_generator.state)
+        return image

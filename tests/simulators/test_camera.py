@@ -125,3 +125,33 @@ def test_with_the_mock_firmware(renderer: Renderer) -> None:
     assert still.metadata["angle_deg"] == pytest.approx(45.0, abs=0.2)
     assert still.metadata["lasers_on"] == (2,)
     np.testing.assert_array_equal(still.image, renderer.render(still.metadata["angle_deg"], {2}))
+
+
+def test_a_read_like_the_last_gives_its_frame_and_the_noise_state_exposing_leaves() -> None:
+    """The camera re-uses the last read's frame when light, noise state and exposure are the same
+    (a discarded frame, then the kept one, reseeded per table state): every frame and the noise
+    generator's state after each read must be what exposing anew gives."""
+    renderer = Renderer(Scene(object=box(40.0, 30.0, 60.0)), ciclop_small())  # with sensor noise
+    clock = VirtualClock()
+    table = Turntable(clock)
+    table.lasers(1)
+    table.move_to(20.0)
+    clock.advance(1.0)
+    cam = SimulatedCamera(renderer, table, rng=0)
+    cam.open()
+    exposure = cam.settings().exposure
+    frames = []
+    for seed in (5, 5, 5, 6, 6, 5, None, None):  # None: the generator goes on from the last read
+        if seed is not None:
+            cam.rng = np.random.default_rng(seed)
+        reference = np.random.default_rng(seed) if seed is not None else reference
+        expected = renderer.expose(renderer.render_radiance(20.0, {1}), reference, exposure=exposure)
+        frame = cam.read().image
+        np.testing.assert_array_equal(frame, expected)
+        assert cam.rng.bit_generator.state == reference.bit_generator.state
+        assert all(frame is not other for other in frames)
+        frame[:] = 0  # a caller's change of its frame reaches no later one
+        frames.append(frame)
+    table.lasers(2)
+    cam.rng = np.random.default_rng(6)
+    np.testing.assert_array_equal(cam.read().image, renderer.render(20.0, {2}, np.random.default_rng(6)))
