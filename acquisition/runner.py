@@ -6,11 +6,13 @@ injected clock), flush the camera, capture the laser-off background, then each l
 off before the next move.
 
 Documents flow through one pipeline thread (so PNG encoding and disk writes overlap the next
-move): it encodes each capture, builds its :class:`~lasersurf.acquisition.documents.Event`, hands it to the
-*recorder* (a failure there stops the scan: data would be lost), then to each *processing
-consumer*, each running on its own thread behind a bounded queue (capture waits only when a
-queue is full; a failing processing consumer is reported in the result and gets no more
-documents, the scan goes on).
+move): it takes each capture's PNG bytes and hash (encoded, as soon as the capture is submitted,
+on ``encode_threads`` threads: OpenCV's PNG coder is single-threaded and releases the GIL), builds
+its :class:`~lasersurf.acquisition.documents.Event`, hands it to the *recorder* in capture order (a
+failure there stops the scan: data would be lost; a capture is journaled only after its frame
+file is durable), then to each *processing consumer*, each running on its own thread behind a
+bounded queue (capture waits only when a queue is full; a failing processing consumer is
+reported in the result and gets no more documents, the scan goes on).
 
 Ctrl-C (or a :class:`TerminatedError`), an exception or a board fault: every laser off and the
 motor off (closing the board, which resets it first, if a command fails), then a ``stop``
@@ -30,6 +32,7 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -178,12 +181,13 @@ class _Pipeline:
     """Captures and documents -> events -> recorder (critical) -> processing consumers."""
 
     def __init__(self, recorder: Consumer | None, processors: Sequence[Consumer], *, maxsize: int,
-                 queue_size: int, compression: int) -> None:
+                 queue_size: int, compression: int, encode_threads: int) -> None:
         self.recorder = recorder
         self.processors = [BackgroundConsumer(p, maxsize=queue_size) for p in processors]
         self.compression = compression
         self.error: BaseException | None = None
         self._queue: queue.Queue[tuple[object, bool, bool] | None] = queue.Queue(max(1, maxsize))
+        self._encoders = ThreadPoolExecutor(max(1, encode_threads), thread_name_prefix="scan-encode")
         self._thread = threading.Thread(target=self._work, name="scan-pipeline", daemon=True)
         self._thread.start()
 
@@ -194,8 +198,10 @@ class _Pipeline:
                 from self.error
 
     def submit(self, item: _Capture | Document, *, record: bool = True, process: bool = True) -> None:
+        """Queue a document, or a capture (its encoding starts now; it is recorded in turn)."""
         self.check()
-        self._queue.put((item, record, process))
+        entry = self._encoders.submit(self._event, item) if isinstance(item, _Capture) else item
+        self._queue.put((entry, record, process))
 
     def _work(self) -> None:
         while True:
@@ -209,7 +215,7 @@ class _Pipeline:
 
     def _handle(self, item: object, record: bool, process: bool) -> None:
         try:
-            doc = self._event(item) if isinstance(item, _Capture) else item
+            doc = item.result() if isinstance(item, Future) else item
         except Exception as exc:
             self.error = self.error or exc
             log.error("encoding a frame failed: %s", exc)
@@ -244,6 +250,7 @@ class _Pipeline:
         """Drain everything, stop the threads; returns the processing consumers' errors."""
         self._queue.put(None)
         self._thread.join()
+        self._encoders.shutdown()
         errors = [p.close() for p in self.processors]
         return tuple(e for e in errors if e is not None)
 
@@ -270,6 +277,8 @@ class ScanRunner:
         Length of each processing consumer's queue.
     record_queue : int
         Captures that may wait for encoding and recording while the scan goes on (>= 1).
+    encode_threads : int
+        Threads encoding the queued captures' PNG frames (recorded in capture order all the same).
     rig, calibration, processing : mapping, optional
         Rig model (``RigModel.to_dict()``), calibration facts and processing options for the start
         document.
@@ -288,7 +297,7 @@ class ScanRunner:
 
     def __init__(self, plan: ScanPlan, *, board: Board, camera: Camera, clock: Clock,
                  recorder: Consumer | None = None, consumers: Sequence[Consumer] = (), queue_size: int = 16,
-                 record_queue: int = 8, rig: Mapping[str, Any] | None = None,
+                 record_queue: int = 8, encode_threads: int = 2, rig: Mapping[str, Any] | None = None,
                  calibration: Mapping[str, Any] | None = None, processing: Mapping[str, Any] | None = None,
                  progress: bool | None = None,
                  uid: str | None = None, wall_time: Callable[[], float] = time.time,
@@ -301,6 +310,7 @@ class ScanRunner:
         self.consumers = list(consumers)
         self.queue_size = queue_size
         self.record_queue = record_queue
+        self.encode_threads = encode_threads
         self.rig = dict(rig) if rig is not None else None
         self.calibration = dict(calibration) if calibration is not None else None
         self.processing = dict(processing) if processing is not None else None
@@ -372,7 +382,7 @@ class ScanRunner:
 
     def _execute(self, *, from_step: int, seq: int, opening: Iterable[tuple[Document, bool, bool]]) -> ScanResult:
         pipeline = _Pipeline(self.recorder, self.consumers, maxsize=self.record_queue, queue_size=self.queue_size,
-                             compression=self.compression)
+                             compression=self.compression, encode_threads=self.encode_threads)
         show = self.progress if self.progress is not None else sys.stderr.isatty()
         bar = tqdm(total=self.plan.step_count, initial=from_step, desc="scan", unit="step", file=sys.stderr,
                    disable=not show, dynamic_ncols=True)

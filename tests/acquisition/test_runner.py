@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,9 @@ import pytest
 from lasersurf.acquisition.camera import CameraSettings, CameraStateError, Frame, NoFrameError
 from lasersurf.acquisition.documents import Document, Event, Start, Stop
 from lasersurf.acquisition.plan import ScanPlan
+from lasersurf.acquisition import runner as runner_module
 from lasersurf.acquisition.runner import STOP_REASON, BackgroundConsumer, ScanError, ScanRunner
-from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder, replay
+from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder, encode_frame, replay
 from lasersurf.simulators.firmware import LASER_AUTO_OFF, Faults
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.rig_session import SimulatedScanner, simulated_scanner
@@ -298,6 +300,45 @@ def test_progress_bar_on_stderr_only_when_asked_or_a_terminal(renderer: Renderer
     runner.run()
     captured = capsys.readouterr()
     assert "scan" in captured.err and "4/4" in captured.err and captured.out == ""
+
+
+def test_frames_encoded_out_of_order_are_recorded_in_order_each_durable_first(
+        renderer: Renderer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Captures are encoded on several threads; the first one's encoding is slowed so that later
+    ones finish before it: the recorder must still get every event in capture order, each with
+    its frame already written in full and the journal holding exactly the events before it."""
+    finished: list[str] = []
+    threads: set[str] = set()
+    calls = iter(range(1000))
+
+    def slow_first(image: np.ndarray, *, compression: int) -> tuple[bytes, str]:
+        if next(calls) == 0:
+            time.sleep(0.5)
+        threads.add(threading.current_thread().name)
+        png, digest = encode_frame(image, compression=compression)
+        finished.append(digest)
+        return png, digest
+
+    monkeypatch.setattr(runner_module, "encode_frame", slow_first)
+    recorder = SessionRecorder(tmp_path / "s")
+    recorded: list[int] = []
+
+    def checking(doc: Document) -> None:
+        if isinstance(doc, Event):
+            journal = [line for line in (tmp_path / "s" / "session.jsonl").read_text().splitlines() if '"event"' in line]
+            assert len(journal) == len(recorded) == doc.seq - 1  # every earlier capture, none later
+            recorded.append(doc.seq)
+        recorder(doc)
+        if isinstance(doc, Event):
+            assert hashlib.sha256((tmp_path / "s" / doc.frame).read_bytes()).hexdigest() == doc.sha256
+
+    _, runner = _scan(renderer, None, recorder=checking, encode_threads=4)
+    assert runner.run().stop.exit_status == "success"
+    reader = SessionReader(tmp_path / "s")
+    reader.verify()
+    assert recorded == [e.seq for e in reader.events] == list(range(1, 13))
+    assert finished != [e.sha256 for e in reader.events]  # the encodings did finish out of order
+    assert len(threads) > 1 and all(name.startswith("scan-encode") for name in threads)
 
 
 def test_background_consumer_keeps_order_and_bounds_its_queue() -> None:
