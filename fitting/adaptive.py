@@ -30,6 +30,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -65,8 +66,8 @@ class LevelStats:
     no square deeper (a coarse neighbour pinning a T-junction, see :func:`fit`). Errors are
     those of the fitted samples to the untrimmed surfaces of that level: ``max_error`` is the
     exact maximum; ``rms_bound`` is an upper bound of the exact RMS, from the exact distance where
-    acceptance needed it and the distance at the sample's own grid parameter elsewhere (the
-    final RMS of :meth:`FitResult.report` is exact).
+    acceptance needed it and the distance at the sample's own grid parameter elsewhere (so is
+    the final ``rms_bound`` of :meth:`FitResult.report`; the exact RMS is that of :attr:`FitResult.errors`).
     """
 
     level: int
@@ -131,16 +132,27 @@ class FitResult:
     vertices : Vertices
     levels, passes : list of LevelStats
         By subdivision depth (the paper's Table I) and by pass.
-    errors : (R, C) float
-        Exact closest-point distance of each sample to the emitted surface (NaN where no
-        sample; rejected samples included, see ``segmentation.rejected``).
+    error_bounds : (R, C) float
+        Per sample (NaN where none; rejected samples included, see ``segmentation.rejected``):
+        the exact closest-point distance to the emitted surface where ``exact``, elsewhere the
+        distance at the sample's own grid parameter, an upper bound of it. Every sample whose
+        exact distance could change the report's ``max_error``, ``p99_error`` or
+        ``over_threshold`` is exact (see :func:`final_errors`).
+    exact : (R, C) bool
+    exact_converged : (R, C) bool
+        Where ``exact``: the closest point passed the first-order test.
     parametric_errors : (R, C) float
         Distance to the surface point at the sample's own grid parameter (NaN where no patch).
-    converged : (R, C) bool
-        The closest point of the sample passed the first-order test.
     continuity : Continuity
     options : FitOptions
     seconds : float
+    workers : int
+        Threads for :attr:`errors`.
+    errors : (R, C) float
+        Exact closest-point distance of every sample (NaN where none), computed on first use:
+        on a large grid this costs about as much as the fit itself.
+    converged : (R, C) bool
+        With :attr:`errors`: the closest point of the sample passed the first-order test.
     """
 
     surface: BezierSurface
@@ -155,12 +167,37 @@ class FitResult:
     vertices: Vertices
     levels: list[LevelStats]
     passes: list[LevelStats]
-    errors: np.ndarray
+    error_bounds: np.ndarray
+    exact: np.ndarray
+    exact_converged: np.ndarray
     parametric_errors: np.ndarray
-    converged: np.ndarray
     continuity: Continuity
     options: FitOptions
     seconds: float = 0.0
+    workers: int = 1
+
+    @cached_property
+    def _closest(self) -> Closest:
+        rr, cc = np.nonzero(self.grid.valid)
+        with ThreadPoolExecutor(self.workers) if self.workers > 1 else nullcontext() as pool:
+            return measure_distances(
+                self.surface, self.grid.points[rr, cc], rr, cc, scale=self.grid.extent(), pool=pool,
+                workers=self.workers,
+            )
+
+    @property
+    def errors(self) -> np.ndarray:
+        """``(R, C) float``: exact closest-point distance of every sample (NaN where none)."""
+        out = np.full(self.grid.shape, np.nan)
+        out[self.grid.valid] = self._closest.distance
+        return out
+
+    @property
+    def converged(self) -> np.ndarray:
+        """``(R, C) bool``: the closest point of the sample (:attr:`errors`) passed the first-order test."""
+        out = np.zeros(self.grid.shape, dtype=bool)
+        out[self.grid.valid] = self._closest.converged
+        return out
 
     @property
     def control_nets(self) -> np.ndarray:
@@ -188,7 +225,7 @@ class FitResult:
     def report(self) -> dict[str, Any]:
         """The ``params``, ``levels``, ``passes``, ``cuts`` and ``final`` parts of ``report.json``."""
         fitted = self.fitted
-        err = self.errors[fitted]
+        err = self.error_bounds[fitted]  # exact wherever it decides max, p99 and over_threshold
         threshold = self.options.threshold
         seg = self.segmentation
         over = err > threshold
@@ -218,13 +255,14 @@ class FitResult:
                 "fitted_samples": int(fitted.sum()),
                 "vertex_fraction": len(self.vertices.rows) / max(int(fitted.sum()), 1),
                 "max_error": float(finite.max()) if len(finite) else float("nan"),
-                "rms_error": float(np.sqrt(np.mean(finite**2))) if len(finite) else float("nan"),
+                "rms_bound": float(np.sqrt(np.mean(finite**2))) if len(finite) else float("nan"),
                 "p99_error": float(np.percentile(finite, 99)) if len(finite) else float("nan"),
                 "max_parametric_error": float(param.max()) if len(param) else float("nan"),
                 "over_threshold": int(over.sum()),
                 "over_threshold_fraction": float(over.mean()) if len(over) else 0.0,
                 "unaccepted": int((self.status == FLAGGED).sum()),
-                "not_converged": int((~self.converged[fitted]).sum()),
+                "exact_samples": int(self.exact[fitted].sum()),
+                "not_converged": int((self.exact & ~self.exact_converged)[fitted].sum()),
                 "g1_max_angle_deg": self.continuity.max_angle_deg,
                 "max_gap": self.continuity.max_gap,
                 "continuity_samples": self.continuity.samples,
@@ -765,13 +803,13 @@ def fit(
         surface, leaf_info, vertices = _emit(grid, seg, fits, options)
         seg = seg.with_trimmed(~_touches_own_patch(surface, seg))
         rr, cc = np.nonzero(grid.valid)
-        closest = measure_distances(surface, grid.points[rr, cc], rr, cc, scale=scale, pool=pool, workers=workers)
-    errors = np.full(grid.shape, np.nan)
-    parametric = np.full(grid.shape, np.nan)
-    converged = np.zeros(grid.shape, dtype=bool)
-    errors[rr, cc] = closest.distance
-    parametric[rr, cc] = closest.parametric
-    converged[rr, cc] = closest.converged
+        fitted = ~seg.rejected[rr, cc]
+        final = final_errors(
+            surface, grid.points[rr, cc], rr, cc, fitted, options.threshold, scale=scale, pool=pool, workers=workers
+        )
+    bound, error, exact, converged = (np.full(grid.shape, fill) for fill in (np.nan, np.nan, False, False))
+    for out, values in zip((bound, error, exact, converged), final):
+        out[rr, cc] = values
     passes = _combine_passes(fits)
     if progress is not None:
         for row in passes:
@@ -789,13 +827,81 @@ def fit(
         vertices=vertices,
         levels=_by_depth(passes),
         passes=passes,
-        errors=errors,
-        parametric_errors=parametric,
-        converged=converged,
+        error_bounds=error,
+        exact=exact,
+        exact_converged=converged,
+        parametric_errors=bound,
         continuity=measure_continuity(surface),
         options=options,
         seconds=time.perf_counter() - start,
+        workers=workers,
     )
+
+
+#: Relative rounding between a sample's bound and its exact distance (the projection recomputes
+#: the bound as ``sqrt(2 f)`` of ``f = |r|^2 / 2``, which may differ from it in the last bit).
+ROUNDING = 1e-12
+
+
+def final_errors(
+    surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, fitted: np.ndarray,
+    threshold: float, *, scale: float, pool: ThreadPoolExecutor | None = None, workers: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The samples' errors for the report: exact wherever they decide its maximum, 99th
+    percentile and count over the threshold, an upper bound elsewhere.
+
+    Each sample's bound is its distance at its own grid parameter
+    (:func:`~lasersurf.fitting.closest.parametric_distance`). Measured exactly: the samples
+    without one (no patch on their cell), those whose bound is over ``threshold`` (any other is
+    within it exactly), and, of the ``fitted`` samples, the ``m`` largest bounds (``m`` the
+    order statistics :func:`numpy.percentile` (linear) at 99 and the maximum read), then every
+    bound reaching the ``m``-th largest exact distance found: the samples left have smaller
+    exact distances, so those order statistics are the ones of the exact distances of all
+    samples.
+
+    Returns
+    -------
+    bound, error : (N,) float
+        The bound (NaN without one); the exact distance where measured, else the bound.
+    exact, converged : (N,) bool
+        Measured exactly; there, its closest point passed the first-order test.
+    """
+    n = len(rows)
+    bound = np.full(n, np.nan)
+    r, c = own_cells(surface, rows, cols)
+    has = surface.owner[r, c] >= 0
+    bound[has] = parametric_distance(surface, points[has], rows[has], cols[has])
+    error = bound.copy()
+    exact = np.zeros(n, dtype=bool)
+    converged = np.zeros(n, dtype=bool)
+
+    def measure(take: np.ndarray) -> None:
+        if len(take) == 0:
+            return
+        closest = measure_distances(surface, points[take], rows[take], cols[take], scale=scale, pool=pool, workers=workers)
+        error[take] = closest.distance
+        exact[take] = True
+        converged[take] = closest.converged
+
+    measure(np.flatnonzero(~has | (bound * (1.0 + ROUNDING) > threshold)))
+    mine = np.flatnonzero(fitted)
+    finite = int(np.isfinite(error[mine]).sum())  # a sample without a patch near has none
+    if finite == 0:
+        return bound, error, exact, converged
+    top = min(finite, finite - int(np.floor(0.99 * (finite - 1))) + 1)  # the order statistics the report reads
+    # the `top` largest bounds, then every sample whose bound reaches the top-th largest exact
+    # distance found (a lower bound of the true one): a sample below it cannot be in the top
+    rest = mine[~exact[mine]]
+    if len(rest) > top:
+        rest = rest[np.argpartition(-bound[rest], top - 1)[:top]]
+    while len(rest):
+        measure(rest)
+        known = error[mine[exact[mine]]]
+        known = known[np.isfinite(known)]
+        level = np.partition(known, len(known) - top)[len(known) - top] if len(known) >= top else -np.inf
+        rest = mine[~exact[mine]]
+        rest = rest[bound[rest] * (1.0 + ROUNDING) >= level]
+    return bound, error, exact, converged
 
 
 def _touches_own_patch(surface: BezierSurface, seg: Segmentation) -> np.ndarray:

@@ -22,7 +22,7 @@ TABLE_CSV = "batch.csv"
 
 #: figure -> which end is worse ("high": the largest value, "low": the smallest)
 FIGURES = {
-    "frames": "low", "points": "low", "patches": "high", "max_error": "high", "rms_error": "high",
+    "frames": "low", "points": "low", "patches": "high", "max_error": "high", "rms_bound": "high",
     "cloud_rms": "high", "cloud_max": "high", "surface_rms": "high", "surface_max": "high", "seconds": "high",
 }
 COLUMNS = ("name", "kind", "status", "input", "seed", "noise", *FIGURES, "worker", "error")
@@ -46,7 +46,7 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
     """The table's figures from a ``report.json`` of ``replay`` or ``scan`` (missing keys: None).
 
     ``frames``: captures processed; ``points``: cloud points; ``patches``, ``max_error``,
-    ``rms_error``: the fit (mm, to the grid); ``cloud_*`` / ``surface_*``: RMS and max distance to
+    ``rms_bound``: the fit (mm, to the grid; the rms an upper bound); ``cloud_*`` / ``surface_*``: RMS and max distance to
     the true object (simulated scans only, mm).
     """
     per_laser = _get(report, "scan", "points_per_laser")
@@ -56,7 +56,7 @@ def figures(report: dict[str, Any]) -> dict[str, Any]:
         "points": sum(counts) if counts and None not in counts else None,  # type: ignore[arg-type]
         "patches": _number(_get(report, "fit", "final", "patches")),
         "max_error": _number(_get(report, "fit", "final", "max_error")),
-        "rms_error": _number(_get(report, "fit", "final", "rms_error")),
+        "rms_bound": _number(_get(report, "fit", "final", "rms_bound")),
     }
     for part in ("cloud", "surface"):
         for stat in ("rms", "max"):

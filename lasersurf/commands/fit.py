@@ -105,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
     write_report(args.output, report)
     final = report["final"]
     logging.getLogger("lasersurf").info(
-        "%d patches, max error %.4g %s, rms %.4g, G1 angle <= %.2g deg; outputs in %s",
-        final["patches"], final["max_error"], grid.units, final["rms_error"], final["g1_max_angle_deg"], args.output,
+        "%d patches, max error %.4g %s, rms <= %.4g, G1 angle <= %.2g deg; outputs in %s",
+        final["patches"], final["max_error"], grid.units, final["rms_bound"], final["g1_max_angle_deg"], args.output,
     )
     if "warning" in report:
         logging.getLogger("lasersurf").warning("warning: %s", report["warning"])

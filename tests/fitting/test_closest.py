@@ -13,6 +13,7 @@ import pytest
 
 from lasersurf.fitting import BezierSurface, Grid, fit, surface_distance
 from lasersurf.fitting.grid_io import read_grid
+from lasersurf.fitting.synthetic import vase
 
 BUNNY = ("stanford-bunny-range", "bun000.ply")
 SCAN = ("animal-scan", "grid.npz")
@@ -98,6 +99,44 @@ def test_distances_never_exceed_the_parametric_ones_and_are_kkt_points(bunny_fit
     assert np.all(result.errors[fitted] <= result.parametric_errors[fitted] + 1e-15)
     assert result.converged[result.fitted].all()
     assert result.report()["final"]["not_converged"] == 0
+
+
+def check_report_against_every_exact_distance(result) -> None:
+    """The report's max, p99 and count over the threshold, from bounds and a subset of exact
+    distances, equal those of the exact distances of every sample (``errors``, measured after)."""
+    final = result.report()["final"]
+    fitted = result.fitted
+    errors = result.errors[fitted]
+    finite = errors[np.isfinite(errors)]
+    threshold = result.options.threshold
+    assert final["exact_samples"] < 0.5 * final["fitted_samples"]  # the shortcut was taken
+    assert final["max_error"] == pytest.approx(finite.max(), rel=1e-12, abs=0)
+    assert final["p99_error"] == pytest.approx(np.percentile(finite, 99), rel=1e-12, abs=0)
+    assert final["over_threshold"] == int((errors > threshold).sum())
+    assert final["not_converged"] == int((~result.converged[fitted]).sum()) == 0
+    assert final["rms_bound"] >= np.sqrt(np.mean(finite**2)) * (1 - 1e-12)
+    # exact where it says so (to the first-order test's KKT_COS^2 / 2), an upper bound elsewhere
+    exact = result.exact[fitted]
+    np.testing.assert_allclose(result.error_bounds[fitted][exact], errors[exact], rtol=1e-8, atol=0)
+    assert np.all(result.error_bounds[fitted][~exact] >= errors[~exact] * (1 - 1e-12))
+
+
+def test_report_figures_are_those_of_every_exact_distance_on_the_bunny(bunny_fit):
+    assert bunny_fit.report()["final"]["over_threshold"] > 0  # some samples over: exact counting matters
+    check_report_against_every_exact_distance(bunny_fit)
+
+
+@pytest.mark.parametrize("shape", [(69, 120), pytest.param((400, 512), marks=pytest.mark.slow)])
+def test_report_figures_are_those_of_every_exact_distance_on_the_vase(shape):
+    check_report_against_every_exact_distance(fit(vase(rows=shape[0], cols=shape[1]), threshold=0.05))
+    # a threshold most samples are over: all of those measured exactly
+    result = fit(vase(rows=69, cols=120), threshold=0.05, max_depth=1)
+    assert result.report()["final"]["over_threshold"] > 1000
+    final = result.report()["final"]
+    errors = result.errors[result.fitted]
+    assert final["over_threshold"] == int((errors > 0.05).sum())
+    assert final["max_error"] == pytest.approx(errors.max(), rel=1e-12, abs=0)
+    assert final["p99_error"] == pytest.approx(np.percentile(errors, 99), rel=1e-12, abs=0)
 
 
 def test_a_trimmed_surface_leaves_far_samples_far():

@@ -98,7 +98,7 @@ def test_surface_is_within_the_threshold_of_the_grid(scan: Path) -> None:
     # squares that reach one sample across without meeting the threshold (at the vase's rim) are
     # flagged in the report; the rest of the grid is within it (the mesh's facets add ~1 %)
     assert np.mean(d <= THRESHOLD * 1.05) >= 0.97
-    assert report["fit"]["final"]["rms_error"] <= THRESHOLD / 2
+    assert report["fit"]["final"]["rms_bound"] <= THRESHOLD / 2
 
 
 def test_replay_reproduces_grid_and_surface_exactly(scan: Path, tmp_path: Path) -> None:

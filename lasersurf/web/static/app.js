@@ -301,7 +301,7 @@ async function showResult(job) {
   rows.push(["captures", scan.events], ["points", Object.entries(ppl).map(([k, v]) => `laser ${k}: ${v}`).join(", ")]);
   if (scan.grid) rows.push(["grid", `${scan.grid.rows} x ${scan.grid.cols}${scan.grid.periodic ? ", periodic" : ""}`]);
   if (fit.patches !== undefined) {
-    rows.push(["patches", fit.patches], ["max error", `${fmt(fit.max_error)} mm`], ["rms error", `${fmt(fit.rms_error)} mm`]);
+    rows.push(["patches", fit.patches], ["max error", `${fmt(fit.max_error)} mm`], ["rms error", `<= ${fmt(fit.rms_bound)} mm`]);
     if (fit.g1_max_angle_deg !== undefined) rows.push(["G1 angle", `<= ${fmt(fit.g1_max_angle_deg)} deg`]);
   }
   if (acc) rows.push(["cloud to truth", `RMS ${fmt(acc.cloud.rms)} mm, max ${fmt(acc.cloud.max)} mm`],

@@ -12,14 +12,14 @@ from lasersurf.batch.table import figures, read_report, read_table, summarize, w
 
 REPORT = {
     "scan": {"events": 24, "points_per_laser": {"1": 100, "2": 50}, "new_key": {"x": 1}},
-    "fit": {"final": {"patches": 12, "max_error": 0.3, "rms_error": 0.1}},
+    "fit": {"final": {"patches": 12, "max_error": 0.3, "rms_bound": 0.1}},
     "accuracy": {"cloud": {"rms": 0.02, "max": 0.1}, "surface": {"rms": 0.05, "max": 0.4}},
 }
 
 
 def test_figures_of_a_simulated_scan_report() -> None:
     assert figures(REPORT) == {
-        "frames": 24, "points": 150, "patches": 12, "max_error": 0.3, "rms_error": 0.1,
+        "frames": 24, "points": 150, "patches": 12, "max_error": 0.3, "rms_bound": 0.1,
         "cloud_rms": 0.02, "cloud_max": 0.1, "surface_rms": 0.05, "surface_max": 0.4,
     }
 
