@@ -853,11 +853,11 @@ def final_errors(
     Each sample's bound is its distance at its own grid parameter
     (:func:`~lasersurf.fitting.closest.parametric_distance`). Measured exactly: the samples
     without one (no patch on their cell), those whose bound is over ``threshold`` (any other is
-    within it exactly), and, of the ``fitted`` samples, the ``m`` largest bounds (``m`` the
-    order statistics :func:`numpy.percentile` (linear) at 99 and the maximum read), then every
-    bound reaching the ``m``-th largest exact distance found: the samples left have smaller
-    exact distances, so those order statistics are the ones of the exact distances of all
-    samples.
+    within it exactly), and, of the ``fitted`` samples, the largest bounds (in batches) until
+    every bound left is below the ``m``-th largest exact distance found (``m`` the order
+    statistics :func:`numpy.percentile` (linear) at 99 and the maximum read): the samples left
+    have smaller exact distances, so those order statistics are the ones of the exact distances
+    of all samples.
 
     Returns
     -------
@@ -889,18 +889,23 @@ def final_errors(
     if finite == 0:
         return bound, error, exact, converged
     top = min(finite, finite - int(np.floor(0.99 * (finite - 1))) + 1)  # the order statistics the report reads
-    # the `top` largest bounds, then every sample whose bound reaches the top-th largest exact
-    # distance found (a lower bound of the true one): a sample below it cannot be in the top
-    rest = mine[~exact[mine]]
-    if len(rest) > top:
-        rest = rest[np.argpartition(-bound[rest], top - 1)[:top]]
-    while len(rest):
+    # largest bounds first, until every bound left is below the top-th largest exact distance
+    # found (a lower bound of the true one): a sample below it cannot be in the top
+    level = -np.inf
+    batch = 2 * top
+    while True:
+        rest = mine[~exact[mine]]
+        rest = rest[bound[rest] * (1.0 + ROUNDING) >= level]
+        if len(rest) == 0:
+            break
+        if len(rest) > batch:
+            rest = rest[np.argpartition(-bound[rest], batch - 1)[:batch]]
+            batch *= 2
         measure(rest)
         known = error[mine[exact[mine]]]
         known = known[np.isfinite(known)]
-        level = np.partition(known, len(known) - top)[len(known) - top] if len(known) >= top else -np.inf
-        rest = mine[~exact[mine]]
-        rest = rest[bound[rest] * (1.0 + ROUNDING) >= level]
+        if len(known) >= top:
+            level = np.partition(known, len(known) - top)[len(known) - top]
     return bound, error, exact, converged
 
 

@@ -331,10 +331,7 @@ def tensor_seeds(
     pr0, pr1, pc0, pc1 = surface.cells[present].T
     shapes, patch_group = np.unique(np.stack([pr1 - pr0, pc1 - pc0], axis=1), axis=0, return_inverse=True)
     patch_group = patch_group.ravel()
-    group_of = np.full(surface.patch_count, -1, dtype=np.int64)
-    group_of[present] = patch_group
     slot = np.zeros(surface.patch_count, dtype=np.int64)
-    group = group_of[patch]
     # a patch with few of its lattice's points wanted has those alone evaluated (decided per
     # patch, so a sample's values do not depend on the other samples of the call)
     few = np.zeros(surface.patch_count, dtype=bool)
@@ -351,16 +348,19 @@ def tensor_seeds(
     size = (pr1 - pr0 + 1) * (pc1 - pc0 + 1)
     total = int(size[lattice].sum())
     blocks = np.empty((len(pairs), total, 3))
-    where = np.zeros(len(patch), dtype=np.int64)
+    # a sample's row in the blocks: its patch's block start + slot, then (j, i) strided by the
+    # block's patch count
+    stride = np.zeros(surface.patch_count, dtype=np.int64)
+    width = np.zeros(surface.patch_count, dtype=np.int64)
     start = 0
     for g, (h_u, h_v) in enumerate(shapes):
         used = present[(patch_group == g) & lattice]
         if len(used) == 0:
             continue
-        sel = np.flatnonzero((group == g) & ~alone)
         p = len(used)
-        slot[used] = np.arange(p)
-        where[sel] = start + (j[sel] * (h_u + 1) + i[sel]) * p + slot[patch[sel]]
+        slot[used] = start + np.arange(p)
+        stride[used] = p
+        width[used] = h_u + 1
         bu = bernstein(np.arange(h_u + 1) / h_u, order)
         bv = bernstein(np.arange(h_v + 1) / h_v, order)
         nets = surface.control_nets[used].transpose(1, 0, 2, 3).reshape(4, -1)  # (a, p * b * k)
@@ -371,11 +371,14 @@ def tensor_seeds(
             np.matmul(bv[dv], rows_u[du], out=blocks[k, start:stop].reshape(h_v + 1, -1))
         start = stop
     if total and not alone.any():
+        where = slot[patch] + (j * width[patch] + i) * stride[patch]
         out = [np.take(blocks[k], where, axis=0) for k in range(len(pairs))]
     elif total:
         rest = np.flatnonzero(~alone)
+        pr = patch[rest]
+        where = slot[pr] + (j[rest] * width[pr] + i[rest]) * stride[pr]
         for k in range(len(pairs)):
-            out[k][rest] = np.take(blocks[k], where[rest], axis=0)
+            out[k][rest] = np.take(blocks[k], where, axis=0)
     return out
 
 
