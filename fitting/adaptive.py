@@ -571,13 +571,20 @@ class _Region:
         returned statistic is then over the threshold exactly where the exact one is.
         """
         leaf = self.sample_leaves(surface)
-        by_leaf = np.argsort(leaf, kind="stable")
-        leaf_sorted = leaf[by_leaf]
-        starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]]) if len(leaf) else np.zeros(0, int)
+        count = surface.patch_count
+        if quantile >= 1.0:
+            present = np.bincount(leaf, minlength=count) > 0
+        else:
+            by_leaf = np.argsort(leaf, kind="stable")
+            leaf_sorted = leaf[by_leaf]
+            starts = np.flatnonzero(np.r_[True, leaf_sorted[1:] != leaf_sorted[:-1]]) if len(leaf) else np.zeros(0, int)
         per_leaf = 1
         while True:
             err, exact = self.error, self.exact
-            stat = _leaf_statistic(leaf_sorted, starts, err[by_leaf], surface.patch_count, quantile)
+            if quantile >= 1.0:
+                stat = _leaf_max(leaf, err, present)
+            else:
+                stat = _leaf_quantile(leaf_sorted, starts, err[by_leaf], count, quantile)
             over = stat > threshold
             bounded = ~exact & (err > threshold)
             if quantile >= 1.0:
@@ -587,8 +594,16 @@ class _Region:
             cand = np.flatnonzero(bounded & over[leaf])
             if len(cand) == 0:
                 return stat
-            if quantile >= 1.0:
-                # the largest bounds of each undecided leaf first: one exact sample over decides it
+            if quantile >= 1.0 and per_leaf == 1:
+                # the largest bound of each undecided leaf (the first such sample on ties), by leaf:
+                # one exact sample over decides it
+                top = _leaf_max(leaf[cand], err[cand], np.ones(count, dtype=bool))
+                hit = cand[err[cand] == top[leaf[cand]]]
+                _, first = np.unique(leaf[hit], return_index=True)
+                cand = hit[first]
+                per_leaf *= 4
+            elif quantile >= 1.0:
+                # then the next largest bounds of each leaf still undecided
                 order = np.lexsort((-err[cand], leaf[cand]))
                 cand = cand[order]
                 lc = leaf[cand]
@@ -614,16 +629,20 @@ class _Region:
             batch *= 4
 
 
-def _leaf_statistic(leaf: np.ndarray, starts: np.ndarray, err: np.ndarray, count: int, quantile: float) -> np.ndarray:
-    """Per leaf of ``count``: the maximum, or the quantile statistic, of ``err``; NaN when none.
+def _leaf_max(leaf: np.ndarray, err: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Per leaf: the maximum of ``err`` (NaN if one is); NaN where not ``present`` (no sample)."""
+    top = np.full(len(present), -np.inf)
+    np.maximum.at(top, leaf, err)
+    return np.where(present, top, np.nan)
+
+
+def _leaf_quantile(leaf: np.ndarray, starts: np.ndarray, err: np.ndarray, count: int, quantile: float) -> np.ndarray:
+    """Per leaf of ``count``: the quantile statistic of ``err``; NaN when none.
 
     ``leaf`` and ``err`` are sorted by leaf, ``starts`` the first index of each leaf's run.
     """
     stat = np.full(count, np.nan)
     if len(leaf) == 0:
-        return stat
-    if quantile >= 1.0:
-        stat[leaf[starts]] = np.maximum.reduceat(err, starts)
         return stat
     order = np.lexsort((err, leaf))  # by leaf, then by error
     err_s = err[order]
