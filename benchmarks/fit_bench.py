@@ -7,8 +7,12 @@ Run: ``.venv/bin/python -m benchmarks fit_bench`` (geomdl comparison when geomdl
 - The 69 x 120 and 400 x 512 vases at 0.05: today's fit against the package before issue 10's
   exact distance (:mod:`benchmarks.baseline`, from git), alternating runs in this process; the
   ratio is of the best times (issue 10: not slower than before).
-- The 1000 x 1000 vase at 0.05 in a fresh process: wall time and peak RSS of the whole process
-  (issue 14: <= 3 s and <= 1 GB on 2 cores).
+- The 1000 x 1000 vase at 0.05 in a fresh process: wall and CPU time of the fit and its report,
+  peak RSS of the whole process (issue 14: <= 3 s and <= 1 GB on 2 cores), then the time of the
+  exact distance of every sample (``FitResult.errors``, computed on first use).
+- geomdl's ``approximate_surface`` on the 69 x 120 vase at three control grids against ours at a
+  threshold of geomdl's max error, both errors the exact closest-point distance (issue 14:
+  >= 200x at equal or lower max error).
 
 ``main()`` returns these figures for ``benchmarks/results.json``.
 """
@@ -56,12 +60,14 @@ def measure(grid: Grid, threshold: float, *, repeat: int = 3) -> dict:
         "patches": final["patches"],
         "max_error": final["max_error"],
         "max_parametric_error": final["max_parametric_error"],
+        "unaccepted": final["unaccepted"],
         "control_points": len(np.unique(result.control_nets.reshape(-1, 3), axis=0)),
     }
 
 
-def geomdl_fit(grid: Grid, control: tuple[int, int]) -> dict:
-    """geomdl's least-squares B-spline approximation (NURBS Book A9.7) with ``control`` points."""
+def geomdl_fit(grid: Grid, control: tuple[int, int], *, repeat: int = 2) -> dict:
+    """geomdl's least-squares B-spline approximation (NURBS Book A9.7) with ``control`` points:
+    best time of ``repeat``, and its exact max distance to the samples (:func:`exact_max`)."""
     from geomdl import fitting as gfit
 
     points = grid.points
@@ -69,45 +75,104 @@ def geomdl_fit(grid: Grid, control: tuple[int, int]) -> dict:
         points = np.concatenate([points, points[:, :1]], axis=1)  # geomdl has no periodic surfaces
     rows, cols = points.shape[:2]
     flat = points.reshape(-1, 3).tolist()
-    start = time.perf_counter()
-    surf = gfit.approximate_surface(flat, rows, cols, 3, 3, ctrlpts_size_u=control[0], ctrlpts_size_v=control[1])
-    seconds = time.perf_counter() - start
+    seconds = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        surf = gfit.approximate_surface(flat, rows, cols, 3, 3, ctrlpts_size_u=control[0], ctrlpts_size_v=control[1])
+        seconds.append(time.perf_counter() - start)
     uk, vl = gfit.compute_params_surface(flat, rows, cols)  # geomdl's own parameters of the data
     uu, vv = np.meshgrid(uk, vl, indexing="ij")
     evaluated = np.array(surf.evaluate_list(list(zip(uu.ravel(), vv.ravel()))))
-    error = np.linalg.norm(evaluated - points.reshape(-1, 3), axis=1)
-    return {"seconds": seconds, "control_points": control[0] * control[1], "max_parametric_error": float(error.max())}
+    samples = points.reshape(-1, 3)
+    parametric = np.linalg.norm(evaluated - samples, axis=1)
+    return {
+        "seconds": min(seconds), "control_points": control[0] * control[1],
+        "max_parametric_error": float(parametric.max()),
+        "max_error": exact_max(bezier_nets(surf), samples, parametric),
+    }
 
 
-def compare_with_geomdl(grid: Grid, threshold: float) -> dict | None:
-    """Ours at ``threshold`` against geomdl with the fewest control points reaching our max error."""
+def bezier_nets(surf) -> np.ndarray:
+    """``(P, 4, 4, 3)``: the bicubic Bezier patches of a geomdl B-spline surface, one per knot
+    span: its points at 4 x 4 parameters of the span, through the inverse of the Bernstein
+    matrix (exact: the surface is one bicubic polynomial on each span)."""
+    from lasersurf.fitting.surface import bernstein
+
+    ku = np.unique(surf.knotvector_u)
+    kv = np.unique(surf.knotvector_v)
+    t = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+    inverse = np.linalg.inv(bernstein(t)[0])
+    pu = (ku[:-1, None] + t[None, :] * np.diff(ku)[:, None]).ravel()
+    pv = (kv[:-1, None] + t[None, :] * np.diff(kv)[:, None]).ravel()
+    uu, vv = np.meshgrid(np.clip(pu, 0, 1), np.clip(pv, 0, 1), indexing="ij")
+    values = np.array(surf.evaluate_list(list(zip(uu.ravel(), vv.ravel()))))
+    values = values.reshape(len(ku) - 1, 4, len(kv) - 1, 4, 3).transpose(0, 2, 1, 3, 4)
+    return np.einsum("ia,uvabk,jb->uvijk", inverse, values, inverse).reshape(-1, 4, 4, 3)
+
+
+def exact_max(nets: np.ndarray, samples: np.ndarray, bounds: np.ndarray) -> float:
+    """The largest exact closest-point distance of ``samples`` to the patches ``nets``, by the fit's
+    own projection (:func:`lasersurf.fitting.closest.project`, projected Newton with its
+    first-order test) from the nearest point of a 24 x 24 lattice of every patch whose control-net
+    box is nearer than the sample's bound. Samples go in decreasing order of their bounds (each
+    an upper bound of the exact distance) until no bound left exceeds the largest found."""
+    from lasersurf.fitting.closest import FINE_LATTICE, lattice_seeds, project
+
+    lo = nets.reshape(len(nets), -1, 3).min(axis=1)
+    hi = nets.reshape(len(nets), -1, 3).max(axis=1)
+    scale = float(np.linalg.norm(hi.max(axis=0) - lo.min(axis=0)))
+    order = np.argsort(-bounds)
+    found = -np.inf
+    for start in range(0, len(order), 64):
+        batch = order[start:start + 64]
+        if bounds[batch[0]] <= found:
+            break
+        x = samples[batch]
+        gap = np.maximum(lo[None] - x[:, None], 0.0) + np.maximum(x[:, None] - hi[None], 0.0)
+        sample, patch = np.nonzero(np.linalg.norm(gap, axis=2) <= bounds[batch][:, None])
+        u0, v0, _ = lattice_seeds(nets, patch, x[sample], size=FINE_LATTICE)
+        _, _, distance, _, _ = project(nets, patch, x[sample], u0, v0, scale=scale)
+        best = np.minimum(np.full(len(batch), np.inf), bounds[batch])
+        np.minimum.at(best, sample, distance)
+        found = max(found, float(best.max()))
+    return found
+
+
+def compare_with_geomdl(grid: Grid) -> list[dict] | None:
+    """geomdl at a few control grids against ours at a threshold of geomdl's exact max error.
+
+    Both errors are the exact closest-point distance (the report's for ours, :func:`exact_max`
+    for geomdl's); ours at ``threshold`` = geomdl's max error has a max error no larger (every
+    square accepted within it), so the speed-up is at equal or lower max error.
+    """
     if importlib.util.find_spec("geomdl") is None:
         print("geomdl not installed: no comparison (pip install geomdl, or make bench)")
         return None
-    ours = measure(grid, threshold)
-    print(
-        f"lasersurf, threshold {threshold}: {ours['seconds']:.4f} s, {ours['patches']} patches, "
-        f"{ours['control_points']} distinct control points, max parametric error {ours['max_parametric_error']:.4g}"
-    )
     rows, cols = grid.shape
-    for scale in (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5):
+    out = []
+    for scale in (0.2, 0.3, 0.4):
         control = (max(4, round(rows * scale)), max(4, round(cols * scale)))
         theirs = geomdl_fit(grid, control)
+        ours = measure(grid, theirs["max_error"], repeat=5)
+        assert ours["max_error"] <= theirs["max_error"] and ours["unaccepted"] == 0
+        row = {
+            "threshold": theirs["max_error"], "seconds": ours["seconds"], "control_points": ours["control_points"],
+            "patches": ours["patches"], "max_error": ours["max_error"],
+            "max_parametric_error": ours["max_parametric_error"], "geomdl_seconds": theirs["seconds"],
+            "geomdl_control_points": theirs["control_points"], "geomdl_max_error": theirs["max_error"],
+            "geomdl_max_parametric_error": theirs["max_parametric_error"],
+            "speedup": theirs["seconds"] / ours["seconds"],
+        }
         print(
-            f"geomdl approximate_surface {control[0]} x {control[1]} control points: {theirs['seconds']:.3f} s, "
-            f"max parametric error {theirs['max_parametric_error']:.4g}"
+            f"geomdl approximate_surface {control[0]} x {control[1]} = {theirs['control_points']} control points: "
+            f"{theirs['seconds']:.3f} s, max error {theirs['max_error']:.4g} (at its parameters "
+            f"{theirs['max_parametric_error']:.4g}); lasersurf at that threshold: {ours['seconds']:.4f} s, "
+            f"{ours['patches']} patches, {ours['control_points']} distinct control points, max error "
+            f"{ours['max_error']:.4g} (at its parameters {ours['max_parametric_error']:.4g}); "
+            f"speed-up {row['speedup']:.1f}x (load {os.getloadavg()[0]:.1f})"
         )
-        if theirs["max_parametric_error"] <= ours["max_parametric_error"]:
-            print(f"speed-up at equal or lower max error: {theirs['seconds'] / ours['seconds']:.0f}x")
-            return {
-                "seconds": ours["seconds"], "control_points": ours["control_points"],
-                "max_parametric_error": ours["max_parametric_error"], "geomdl_seconds": theirs["seconds"],
-                "geomdl_control_points": theirs["control_points"],
-                "geomdl_max_parametric_error": theirs["max_parametric_error"],
-                "speedup": theirs["seconds"] / ours["seconds"],
-            }
-    print("geomdl did not reach our max error on this ladder")
-    return None
+        out.append(row)
+    return out
 
 
 def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *, repeat: int = 3) -> dict:
@@ -141,29 +206,36 @@ import resource, sys, time
 from lasersurf.fitting import fit
 from lasersurf.fitting.synthetic import vase
 grid = vase(rows={rows}, cols={cols})
-start = time.perf_counter()
+start, cpu = time.perf_counter(), time.process_time()
 result = fit(grid, threshold={threshold})
-seconds = time.perf_counter() - start
 final = result.report()["final"]
-print(seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, final["patches"], final["max_error"],
-      final["not_converged"], final["unaccepted"])
+seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+start = time.perf_counter()
+result.errors
+every = time.perf_counter() - start
+print(seconds, cpu, rss, final["patches"], final["max_error"], final["not_converged"], final["unaccepted"],
+      final["exact_samples"], every)
 """
 
 
 def fresh_process(rows: int, cols: int, threshold: float) -> dict:
-    """One fit in a new interpreter: its wall time and the process's peak RSS (imports included)."""
+    """One fit and its report in a new interpreter: wall and CPU time, the process's peak RSS
+    (imports included); then, apart, the exact distance of every sample (``FitResult.errors``)."""
     out = subprocess.run(
         [sys.executable, "-c", _ONE_FIT.format(rows=rows, cols=cols, threshold=threshold)],
         capture_output=True, text=True, check=True,
     ).stdout.split()
-    seconds, rss_kb, patches, max_error, not_converged, unaccepted = out
+    seconds, cpu, rss_kb, patches, max_error, not_converged, unaccepted, exact, every = out
     print(
-        f"{rows} x {cols} vase at {threshold}, fresh process: fit {float(seconds):.2f} s wall, peak RSS "
-        f"{int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; {patches} patches, exact max "
-        f"{float(max_error):.4g}, {not_converged} not converged, {unaccepted} unaccepted)"
+        f"{rows} x {cols} vase at {threshold}, fresh process: fit and report {float(seconds):.2f} s wall "
+        f"({float(cpu):.2f} CPU-s), peak RSS {int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; {patches} "
+        f"patches, exact max {float(max_error):.4g}, {exact} samples measured exactly, {not_converged} not "
+        f"converged, {unaccepted} unaccepted); the exact distance of every sample after: {float(every):.2f} s"
     )
-    return {"seconds": float(seconds), "peak_rss_gb": int(rss_kb) / 2**20, "patches": int(patches),
-            "max_error": float(max_error), "not_converged": int(not_converged)}
+    return {"seconds": float(seconds), "cpu_seconds": float(cpu), "peak_rss_gb": int(rss_kb) / 2**20,
+            "patches": int(patches), "max_error": float(max_error), "not_converged": int(not_converged),
+            "exact_samples": int(exact), "every_sample_exact_seconds": float(every)}
 
 
 def main() -> dict:
@@ -188,7 +260,7 @@ def main() -> dict:
             f"{name:42s} {threshold:9.4g} {m['seconds']:8.3f} {m['peak_mb']:8.1f} {m['patches']:8d} {m['max_error']:10.4g}"
         )
         figures[name] = {"threshold": threshold, **m}
-    figures["geomdl_69x120_vase"] = compare_with_geomdl(vase(rows=69, cols=120), 0.05)
+    figures["geomdl_69x120_vase"] = compare_with_geomdl(vase(rows=69, cols=120))
     return figures
 
 
