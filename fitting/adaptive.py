@@ -185,14 +185,14 @@ class FitResult:
                 workers=self.workers,
             )
 
-    @property
+    @cached_property
     def errors(self) -> np.ndarray:
         """``(R, C) float``: exact closest-point distance of every sample (NaN where none)."""
         out = np.full(self.grid.shape, np.nan)
         out[self.grid.valid] = self._closest.distance
         return out
 
-    @property
+    @cached_property
     def converged(self) -> np.ndarray:
         """``(R, C) bool``: the closest point of the sample (:attr:`errors`) passed the first-order test."""
         out = np.zeros(self.grid.shape, dtype=bool)
