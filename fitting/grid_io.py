@@ -46,8 +46,10 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from lasersurf.fitting.atomic_file import atomic_write
 from lasersurf.fitting.errors import GridError, GridFileError
@@ -477,10 +479,10 @@ def _walk_lists(counts: np.ndarray, head: int, item: int, entries: int) -> tuple
     itype = np.int32 if n + 2 < np.iinfo(np.int32).max // max(head + item, 2) else np.int64
     raw = np.arange(n, dtype=np.int64) + head + np.where((counts >= 0) & (counts <= 1), counts, 2) * item
     raw[counts == NO_COUNT] = n + 1
-    nxt = np.empty(n + 2, dtype=itype)
+    nxt: npt.NDArray[np.signedinteger[Any]] = np.empty(n + 2, dtype=itype)
     nxt[:n] = np.minimum(raw, n + 1)
     nxt[n:] = n + 1  # a start at n (stream exhausted) or beyond leads nowhere
-    starts = np.zeros(1, dtype=itype)
+    starts: npt.NDArray[np.signedinteger[Any]] = np.zeros(1, dtype=itype)
     jump = nxt  # jump == nxt applied len(starts) times
     while len(starts) < entries:
         take = min(len(starts), entries - len(starts))

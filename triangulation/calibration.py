@@ -130,7 +130,7 @@ class CharucoPattern:
         corners, ids, _, _ = cv2.aruco.CharucoDetector(self.board).detectBoard(_grey(frame))
         if ids is None or len(ids) < self.min_corners:
             return None
-        return self.object_points[ids.ravel()], corners.reshape(-1, 2).astype(np.float64)
+        return self.object_points[ids.ravel().astype(np.intp)], corners.reshape(-1, 2).astype(np.float64)
 
 
 Pattern = ChessboardPattern | CharucoPattern
