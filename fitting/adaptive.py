@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter
 
-from lasersurf.fitting.closest import WINDOW, Closest, own_cells, parametric_distance, ragged, surface_distance
+from lasersurf.fitting.closest import WINDOW, Closest, own_cells, parametric_distance, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
 from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
 from lasersurf.fitting.errors import FitParameterError, GridError
@@ -45,7 +45,7 @@ from lasersurf.fitting.grid import MIN_SAMPLES, Grid
 from lasersurf.fitting.least_squares import normal_equations, solve, vertex_map
 from lasersurf.fitting.options import FitOptions
 from lasersurf.fitting.stencil import assemble_nets, collapsed_rows, fill_holes, vertex_data
-from lasersurf.fitting.surface import BezierSurface, evaluate_nets
+from lasersurf.fitting.surface import BezierSurface, evaluate_nets, owner_map
 from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_cells, suspect_cells, trim
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
@@ -392,14 +392,6 @@ class _Region:
 
     # -- quadtree ------------------------------------------------------------------------------
 
-    def owner_map(self, cells: np.ndarray) -> np.ndarray:
-        r0, r1, c0, c1 = cells.T
-        hr, hc = r1 - r0, c1 - c0
-        leaf, local = ragged(hr * hc)
-        owner = np.full((self.rows - 1, self.ncells), -1, dtype=np.int64)
-        owner[r0[leaf] + local // hc[leaf], np.mod(c0[leaf] + local % hc[leaf], self.ncells)] = leaf
-        return owner
-
     def classify(self, cells: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Find T-junction vertices: container leaf and local (u, v) on its edge (-1 when free)."""
         nv = len(self.vkey)
@@ -687,7 +679,7 @@ def _fit_region(
     while True:
         t0 = time.perf_counter()
         new_points = state.add_vertices(cells)
-        owner = state.owner_map(cells)
+        owner = owner_map(cells, grid.shape, grid.periodic)
         corners = state.corners(cells)
         state.update_data(cells, levels, corners, owner)
         if options.stencil == "lsq":
@@ -980,13 +972,19 @@ def _emit(
     leaf_cells, leaf_nets, leaf_status, leaf_levels, leaf_regions = [], [], [], [], []
     vert: dict[str, list[np.ndarray]] = {k: [] for k in ("rows", "cols", "region", "derived", *_DATA)}
     base = 0
-    data = data_triangles(grid, seg)
-    # straying: farther from the data's triangles than drift thresholds, and than a sample spacing
-    # (the triangles are chords: a true surface may bulge off them by a fraction of a spacing)
-    v, t = data
-    spacing = float(np.median(np.linalg.norm(v[t[:, 1]] - v[t[:, 0]], axis=1))) if len(t) else 0.0
-    tolerance = max(options.drift * options.threshold, spacing)
-    for k, rf, (r0, c0) in fits:
+    coverages = [bridged_coverage(seg.cell_region, seg.cell_cut, k, options.bridge, periodic=grid.periodic) for k, _, _ in fits]
+    suspects = [suspect_cells(seg, k) for k, _, _ in fits]
+    data: tuple[np.ndarray, np.ndarray] = (np.empty((0, 3)), np.empty((0, 3), dtype=np.int64))
+    tolerance = 0.0
+    if any((coverage & suspect).any() for coverage, suspect in zip(coverages, suspects)):
+        # the data's triangles only where some cell is to be looked at (a whole sheet has none)
+        data = data_triangles(grid, seg)
+        # straying: farther from the data's triangles than drift thresholds, and than a sample
+        # spacing (the triangles are chords: a true surface may bulge off them by a fraction of one)
+        v, t = data
+        spacing = float(np.median(np.linalg.norm(v[t[:, 1]] - v[t[:, 0]], axis=1))) if len(t) else 0.0
+        tolerance = max(options.drift * options.threshold, spacing)
+    for (k, rf, (r0, c0)), coverage, suspect in zip(fits, coverages, suspects):
         g = rf.cells.copy()
         g[:, :2] += r0
         g[:, 2:] += c0
@@ -994,9 +992,8 @@ def _emit(
             wrap = np.floor_divide(g[:, 2], cols) * cols
             g[:, 2] -= wrap
             g[:, 3] -= wrap
-        coverage = bridged_coverage(seg.cell_region, seg.cell_cut, k, options.bridge, periodic=grid.periodic)
         whole = BezierSurface(rf.nets, g, rf.levels, grid.shape, grid.periodic, grid.units)
-        coverage &= ~stray_cells(whole, coverage, *data, tolerance, suspect_cells(seg, k))
+        coverage &= ~stray_cells(whole, coverage, *data, tolerance, suspect)
         piece = trim(rf.nets, g, coverage, periodic=grid.periodic)
         nets.append(piece.nets)
         cells.append(piece.cells)

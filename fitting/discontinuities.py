@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import percentile_filter
+from scipy.ndimage import label
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -38,6 +38,8 @@ from lasersurf.fitting.grid import MIN_SAMPLES, Grid
 SPACING_WINDOW = 9
 #: The quantile of the window's edge lengths taken as the local spacing.
 SPACING_PERCENTILE = 25
+#: The window's order statistic (from 0) that percentile is (as :func:`scipy.ndimage.percentile_filter` takes it).
+SPACING_RANK = int(SPACING_WINDOW * SPACING_PERCENTILE / 100.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,10 +142,32 @@ def local_spacing(lengths: np.ndarray, *, axis: int, periodic: bool = False) -> 
     # missing edges sort last: the percentile of the window is that of its valid edges as long
     # as fewer than (100 - percentile) % are missing
     filled = np.where(valid, lengths, np.inf)
-    size = (SPACING_WINDOW, 1) if axis == 0 else (1, SPACING_WINDOW)
-    mode = "wrap" if periodic and axis == 1 else "nearest"
-    low = percentile_filter(filled, SPACING_PERCENTILE, size=size, mode=mode)
+    low = _window_rank(filled, SPACING_RANK, SPACING_WINDOW, axis=axis, wrap=periodic and axis == 1)
     return np.where(np.isfinite(low), low, overall)
+
+
+def _window_rank(a: np.ndarray, rank: int, size: int, *, axis: int, wrap: bool) -> np.ndarray:
+    """The ``rank``-th smallest (from 0) of the ``size`` values centred on each one along ``axis``
+    (``size`` odd; past the ends the end value repeats, or the values wrap round): what
+    :func:`scipy.ndimage.rank_filter` gives with ``mode`` ``"nearest"`` or ``"wrap"``.
+
+    The ``rank + 1`` smallest values of each window are kept in order as the window's values come
+    in (each goes in by a minimum and a maximum per place): no sort, only whole-array operations.
+    """
+    half = size // 2
+    pad = [(0, 0)] * a.ndim
+    pad[axis] = (half, half)
+    padded = np.pad(a, pad, mode="wrap" if wrap else "edge")
+    n = a.shape[axis]
+    low = [np.full(a.shape, np.inf) for _ in range(rank + 1)]
+    spare = np.empty(a.shape)
+    for k in range(size):
+        x = padded[k : k + n] if axis == 0 else padded[:, k : k + n]
+        for i in range(rank, 0, -1):
+            np.maximum(low[i - 1], x, out=spare)
+            np.minimum(low[i], spare, out=low[i])
+        np.minimum(low[0], x, out=low[0])
+    return low[rank]
 
 
 def view_directions(grid: Grid, keep_rows: np.ndarray, keep_cols: np.ndarray) -> np.ndarray:
@@ -304,10 +328,9 @@ def _thin_regions(labels: np.ndarray, periodic: bool) -> np.ndarray:
     count = int(labels.max()) + 1
     rr, cc = np.nonzero(inside)
     lab = labels[inside]
-    rows = np.zeros((count, labels.shape[0]), dtype=bool)
-    cols = np.zeros((count, labels.shape[1]), dtype=bool)
-    rows[lab, rr] = True
-    cols[lab, cc] = True
+    nr, nc = labels.shape
+    rows = np.bincount(lab * nr + rr, minlength=count * nr).reshape(count, nr) > 0  # region has a sample on row
+    cols = np.bincount(lab * nc + cc, minlength=count * nc).reshape(count, nc) > 0
     present = rows.any(axis=1)
     r_span = np.where(present, labels.shape[0] - np.argmax(rows[:, ::-1], axis=1) - np.argmax(rows, axis=1), 0)
     if periodic:
@@ -338,19 +361,28 @@ def _folds(d: np.ndarray, length: np.ndarray, cos_fold: float, *, axis: int, per
 
 
 def _components(valid: np.ndarray, cut_rows: np.ndarray, cut_cols: np.ndarray, periodic: bool) -> np.ndarray:
-    """Connected components of the valid samples over the uncut edges, largest first."""
+    """Connected components of the valid samples over the uncut edges, largest first.
+
+    The samples and their uncut edges are the pixels of an image at twice the resolution
+    (samples at even rows and columns, an edge between its two samples) labelled with
+    4-connectivity; on a periodic grid the labels joined across the seam are merged after.
+    """
     rows, cols = valid.shape
-    index = np.arange(rows * cols).reshape(rows, cols)
     keep_r = ~cut_rows & valid[1:] & valid[:-1]
-    ia, ib = _col_shift(index, periodic)
     keep_c = ~cut_cols & _col_valid(valid, periodic)
-    src = np.concatenate([index[:-1][keep_r], ia[keep_c]])
-    dst = np.concatenate([index[1:][keep_r], ib[keep_c]])
-    graph = coo_matrix((np.ones(len(src), dtype=np.int8), (src, dst)), shape=(rows * cols, rows * cols))
-    _, comp = connected_components(graph, directed=False)
-    comp = comp.reshape(rows, cols)
-    labels = np.where(valid, comp, -1)
-    return _renumber(labels)
+    image = np.zeros((2 * rows - 1, 2 * cols - 1), dtype=bool)
+    image[::2, ::2] = valid
+    image[1::2, ::2] = keep_r
+    image[::2, 1::2] = keep_c[:, : cols - 1]
+    pixels, count = label(image)
+    comp = pixels[::2, ::2]
+    if periodic and keep_c[:, cols - 1].any():
+        seam = keep_c[:, cols - 1]
+        a, b = comp[seam, cols - 1], comp[seam, 0]
+        graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(count + 1, count + 1))
+        _, merged = connected_components(graph, directed=False)
+        comp = merged[comp]
+    return _renumber(np.where(valid, comp, -1))
 
 
 def _renumber(labels: np.ndarray) -> np.ndarray:
@@ -424,10 +456,14 @@ def _cell_corners(cell_region: np.ndarray, labels: np.ndarray, periodic: bool) -
     rows, cols = labels.shape
     hit = np.zeros((rows, cols), dtype=bool)
     ncell = cell_region.shape[1]
-    jj = np.arange(ncell)
-    for di, dj in ((0, 0), (0, 1), (1, 0), (1, 1)):
-        r = np.arange(rows - 1)[:, None] + di
-        c = (jj[None, :] + dj) % cols
-        same = (cell_region >= 0) & (labels[r, c] == cell_region)
-        np.logical_or.at(hit, (np.broadcast_to(r, same.shape)[same], np.broadcast_to(c, same.shape)[same]), True)
+    covered = cell_region >= 0
+    for di in (0, 1):
+        for dj in (0, 1):
+            corner = labels[di : di + rows - 1]
+            if periodic:  # column (j + dj) mod C
+                same = covered & (np.roll(corner, -dj, axis=1) == cell_region)
+                hit[di : di + rows - 1] |= np.roll(same, dj, axis=1)
+            else:
+                same = covered & (corner[:, dj : dj + ncell] == cell_region)
+                hit[di : di + rows - 1, dj : dj + ncell] |= same
     return hit

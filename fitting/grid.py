@@ -97,5 +97,7 @@ class Grid:
 
     def extent(self) -> float:
         """Diagonal of the bounding box of the valid samples (the object's size)."""
-        pts = self.points[self.valid]
-        return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+        flat = self.points.reshape(-1, 3)  # NaN (no sample) is passed over by fmax and fmin
+        hi = np.array([np.fmax.reduce(flat[:, k]) for k in range(3)])
+        lo = np.array([np.fmin.reduce(flat[:, k]) for k in range(3)])
+        return float(np.linalg.norm(hi - lo))

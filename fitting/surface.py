@@ -91,6 +91,66 @@ def evaluate_nets(nets: np.ndarray, u: np.ndarray, v: np.ndarray, *, order: int 
     return out
 
 
+def owner_map(cells: np.ndarray, grid_shape: tuple[int, int], periodic: bool) -> np.ndarray:
+    """The patch owning each grid cell, -1 for none.
+
+    Each patch's index + 1 is written into a 2-D difference array at its rectangle's four
+    corners (a wrapping patch as its two parts either side of the seam); running sums along the
+    columns and the rows give every cell its owner. Where patches overlap, a cell gets the sum
+    of their indices + 1, so no patch can own all its cells without the sum of their areas
+    exceeding the cells covered: each owning all its cells means no overlap.
+
+    Parameters
+    ----------
+    cells : (P, 4) int
+        ``r0, r1, c0, c1`` of each patch (see :class:`BezierSurface`).
+    grid_shape : (int, int)
+        ``(R, C)``.
+    periodic : bool
+
+    Returns
+    -------
+    (R - 1, K) int64
+        ``K = C`` (periodic) or ``C - 1``.
+
+    Raises
+    ------
+    FitParameterError
+        A patch spans no cell, reaches outside the grid, or two patches share a cell.
+    """
+    rows, cols = grid_shape
+    ncells = cols if periodic else cols - 1
+    cells = np.asarray(cells, dtype=np.int64)
+    r0, r1, c0, c1 = cells.T
+    hr, hc = r1 - r0, c1 - c0
+    if (hr <= 0).any() or (hc <= 0).any() or (r0 < 0).any() or (r1 > rows - 1).any():
+        raise FitParameterError("every patch cell must span at least one grid cell inside the grid")
+    if not periodic and ((c0 < 0).any() or (c1 > ncells).any()):
+        raise FitParameterError("a patch cell reaches outside the grid's columns")
+    if (hc > ncells).any():
+        raise FitParameterError("the patches overlap (a grid cell has two patches)")
+    count = len(cells)
+    pid = np.arange(count, dtype=np.int64)
+    if periodic:
+        c0 = np.mod(c0, ncells)
+        c1 = c0 + hc
+        wrap = np.flatnonzero(c1 > ncells)  # the part past the seam starts at column 0 again
+        pid = np.concatenate([pid, pid[wrap]])
+        r0, r1 = np.concatenate([r0, r0[wrap]]), np.concatenate([r1, r1[wrap]])
+        c1 = np.concatenate([np.minimum(c1, ncells), c1[wrap] - ncells])
+        c0 = np.concatenate([c0, np.zeros(len(wrap), dtype=np.int64)])
+    # transposed (columns, rows), so that both running sums go along the last axis
+    diff = np.zeros((ncells + 1, rows), dtype=np.int64)
+    for r, c, sign in ((r0, c0, 1), (r0, c1, -1), (r1, c0, -1), (r1, c1, 1)):
+        np.add.at(diff, (c, r), sign * (pid + 1))
+    along_rows = np.cumsum(diff[:ncells, : rows - 1], axis=1)
+    owner = np.cumsum(np.ascontiguousarray(along_rows.T), axis=1)
+    owner -= 1
+    if count and (np.bincount(owner.ravel() + 1, minlength=count + 1)[1 : count + 1] != hr * hc).any():
+        raise FitParameterError("the patches overlap (a grid cell has two patches)")
+    return owner
+
+
 def restriction_matrices(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(N, 4, 4)``: the control points of a cubic Bezier curve restricted to ``[a, b]``.
 
@@ -251,23 +311,7 @@ class BezierSurface:
     @cached_property
     def owner(self) -> np.ndarray:
         """``(R-1, C-1)`` (open) or ``(R-1, C)`` (periodic) int: the patch owning each grid cell, -1 for none."""
-        rows, _ = self.grid_shape
-        ncols = self.cell_columns
-        owner = np.full((rows - 1, ncols), -1, dtype=np.int64)
-        r0, r1, c0, c1 = self.cells.T
-        hr, hc = r1 - r0, c1 - c0
-        if (hr <= 0).any() or (hc <= 0).any() or (r0 < 0).any() or (r1 > rows - 1).any():
-            raise FitParameterError("every patch cell must span at least one grid cell inside the grid")
-        n = hr * hc
-        pid = np.repeat(np.arange(self.patch_count), n)
-        local = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
-        rr = r0[pid] + local // hc[pid]
-        cc = (c0[pid] + local % hc[pid]) % ncols
-        if not self.periodic and ((c0 < 0).any() or (c1 > ncols).any()):
-            raise FitParameterError("a patch cell reaches outside the grid's columns")
-        if len(pid) and np.bincount(rr * ncols + cc, minlength=(rows - 1) * ncols).max() > 1:
-            raise FitParameterError("the patches overlap (a grid cell has two patches)")
-        owner[rr, cc] = pid
+        owner = owner_map(self.cells, self.grid_shape, self.periodic)
         owner.setflags(write=False)
         return owner
 

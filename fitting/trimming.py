@@ -178,12 +178,12 @@ def stray_cells(
     -------
     (R - 1, K) bool
     """
-    import open3d as o3d  # the ray-casting scene; loaded only when a fit is trimmed
-
     look = coverage if suspect is None else coverage & suspect
     rr, cc = np.nonzero(look)
     if len(rr) == 0 or len(triangles) == 0:
         return np.zeros_like(coverage)
+    import open3d as o3d  # the ray-casting scene; loaded only when there are cells to look at (~1 s)
+
     t = np.clip(np.linspace(0.0, 1.0, 5), 1e-9, 1 - 1e-9)  # just inside the cell: its own patch is evaluated
     du, dv = (x.ravel() for x in np.meshgrid(t, t, indexing="ij"))
     n = len(du)

@@ -108,3 +108,21 @@ def test_periodic_regions_and_circular_spans():
 def test_a_grid_that_is_all_cuts_gives_one_clear_error(points, message):
     with pytest.raises(GridError, match=message):
         fit(Grid(points), threshold=0.1)
+
+
+@pytest.mark.parametrize("axis, periodic", [(0, False), (1, False), (1, True)])
+def test_local_spacing_is_scipys_percentile_filter(axis, periodic):
+    from scipy.ndimage import percentile_filter
+
+    from lasersurf.fitting.discontinuities import SPACING_PERCENTILE, SPACING_WINDOW, local_spacing
+
+    rng = np.random.default_rng(3)
+    lengths = rng.random((37, 23)) * rng.choice([1.0, 10.0], size=(37, 23))
+    lengths[rng.random(lengths.shape) < 0.2] = np.nan  # missing edges, some windows mostly missing
+    lengths[:9, :9] = np.nan
+    lengths[20:24] = np.round(lengths[20:24], 1)  # ties
+    filled = np.where(np.isfinite(lengths), lengths, np.inf)
+    size = (SPACING_WINDOW, 1) if axis == 0 else (1, SPACING_WINDOW)
+    low = percentile_filter(filled, SPACING_PERCENTILE, size=size, mode="wrap" if periodic else "nearest")
+    expected = np.where(np.isfinite(low), low, np.percentile(lengths[np.isfinite(lengths)], SPACING_PERCENTILE))
+    assert np.array_equal(local_spacing(lengths, axis=axis, periodic=periodic), expected)

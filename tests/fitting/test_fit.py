@@ -370,3 +370,34 @@ def test_quantile_criterion_tolerates_that_many_outliers_per_square():
     assert strict.surface.patch_count > 1
     points[[3, 5, 7, 13, 15], [12, 14, 16, 4, 6], 2] = 5.0  # six outliers: more than the 4 allowed
     assert fit(Grid(points), threshold=0.01, initial=(1, 1), quantile=0.99, cuts=False, stencil="paper").surface.patch_count > 1
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_the_owner_map_is_each_cells_patch(periodic):
+    from lasersurf.fitting.surface import owner_map
+
+    rows, cols = 40, 30
+    ncells = cols if periodic else cols - 1
+    rng = np.random.default_rng(5)
+    boxes = [(0, rows - 1, 0, ncells)]
+    for _ in range(60):  # a random quadtree of the cells
+        k = int(rng.integers(len(boxes)))
+        r0, r1, c0, c1 = boxes[k]
+        if r1 - r0 < 2 or c1 - c0 < 2:
+            continue
+        rm, cm = int(rng.integers(r0 + 1, r1)), int(rng.integers(c0 + 1, c1))
+        boxes[k:k + 1] = [(r0, rm, c0, cm), (r0, rm, cm, c1), (rm, r1, c0, cm), (rm, r1, cm, c1)]
+    cells = np.array(boxes[1:])  # one cell left without a patch
+    shift = 7 if periodic else 0  # the columns turned round the seam: patches wrap
+    cells[:, 2:] += shift
+    expected = np.full((rows - 1, ncells), -1)
+    for p, (r0, r1, c0, c1) in enumerate(cells):
+        for c in range(c0, c1):
+            expected[r0:r1, c % ncells] = p
+    assert np.array_equal(owner_map(cells, (rows, cols), periodic), expected)
+    overlapping = np.concatenate([cells, cells[:1] + [0, 0, 0, 0]])
+    overlapping[-1, 3] += 1 if cells[0, 3] < ncells else 0
+    with pytest.raises(FitParameterError, match="overlap"):
+        owner_map(overlapping, (rows, cols), periodic)
+    with pytest.raises(FitParameterError, match="overlap"):
+        owner_map(np.array([[0, 2, 0, 3], [1, 3, 2, 4]]), (rows, cols), periodic)
