@@ -50,8 +50,10 @@ from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_c
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
-#: Fewer samples to measure than this are not worth sharing out over threads.
-PARALLEL_SAMPLES = 200_000
+#: Fewer samples to project exactly than this are not worth sharing out over threads.
+PARALLEL_SAMPLES = 20_000
+#: Fewer samples' bounds than this are not worth sharing out over threads.
+PARALLEL_BOUNDS = 200_000
 #: Samples per piece of a shared-out measure (its memory grows with it).
 PIECE_SAMPLES = 1 << 17
 
@@ -315,7 +317,7 @@ def measure_distances(
     bounds = np.unique(np.r_[0, np.searchsorted(ranked, ranked[cuts], side="left"), n])
     parts = list((map if pool is None or workers < 2 else pool.map)(
         lambda k: surface_distance(
-            surface, points[order[bounds[k]:bounds[k + 1]]], rows[order[bounds[k]:bounds[k + 1]]],
+            surface, np.take(points, order[bounds[k]:bounds[k + 1]], axis=0), rows[order[bounds[k]:bounds[k + 1]]],
             cols[order[bounds[k]:bounds[k + 1]]], scale=scale,
         ),
         range(len(bounds) - 1),
@@ -326,6 +328,45 @@ def measure_distances(
         out[name] = np.empty_like(joined)
         out[name][order] = joined
     return Closest(**out)
+
+
+def bound_distances(
+    surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, *,
+    pool: ThreadPoolExecutor | None = None, workers: int = 1,
+) -> np.ndarray:
+    """:func:`~lasersurf.fitting.closest.parametric_distance`, shared out over threads when worth it.
+
+    From :data:`PARALLEL_BOUNDS` samples on, each of ``workers`` threads takes the samples of a
+    run of consecutive patches (about as many samples each): a patch's samples stay together,
+    so every value is the one of a single call (each patch's lattice is evaluated as in it).
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    rows, cols : (N,) int
+        Grid index of each sample; every sample's cell has a patch.
+
+    Returns
+    -------
+    (N,) float
+    """
+    n = len(rows)
+    if pool is None or workers < 2 or n < PARALLEL_BOUNDS:
+        return parametric_distance(surface, points, rows, cols)
+    r, c = own_cells(surface, rows, cols)
+    own = surface.owner[r, c]
+    reach = np.cumsum(np.bincount(own, minlength=surface.patch_count))
+    first = np.searchsorted(reach, np.arange(1, workers) * (n / workers))  # the last patch of each run
+    piece = np.searchsorted(first, own, side="left")
+    out = np.empty(n)
+
+    def run(k: int) -> None:
+        take = np.flatnonzero(piece == k)
+        if len(take):
+            out[take] = parametric_distance(surface, np.take(points, take, axis=0), rows[take], cols[take])
+
+    list(pool.map(run, range(workers)))
+    return out
 
 
 class _Region:
@@ -504,7 +545,9 @@ class _Region:
 
     # -- errors --------------------------------------------------------------------------------
 
-    def measure(self, surface: BezierSurface, dirty: np.ndarray | None) -> None:
+    def measure(
+        self, surface: BezierSurface, dirty: np.ndarray | None, pool: ThreadPoolExecutor | None, workers: int
+    ) -> None:
         """Upper bounds of the distances of the samples whose candidate patches include a changed leaf.
 
         ``dirty`` holds the changed leaves (None: all samples). A sample's distance depends on the
@@ -529,16 +572,18 @@ class _Region:
             else:
                 c_hi, c_lo = np.minimum(cc, self.ncells - 1), np.maximum(cc - 1, 0)
             hit = near[r_lo, c_lo] | near[r_lo, c_hi] | near[r_hi, c_lo] | near[r_hi, c_hi]
-            take = np.flatnonzero(hit)
-            if len(take) == 0:
-                return
-        self.error[take] = parametric_distance(surface, self.sample_points[take], rr[take], cc[take])
+            if not hit.all():
+                take = np.flatnonzero(hit)
+                if len(take) == 0:
+                    return
+        points = self.sample_points if isinstance(take, slice) else np.take(self.sample_points, take, axis=0)
+        self.error[take] = bound_distances(surface, points, rr[take], cc[take], pool=pool, workers=workers)
         self.exact[take] = False
 
     def project(self, surface: BezierSurface, take: np.ndarray, pool: ThreadPoolExecutor | None, workers: int) -> None:
         """Exact distances of the samples ``take`` (indices into ``sample_rows``)."""
         closest = measure_distances(
-            surface, self.sample_points[take], self.sample_rows[take], self.sample_cols[take], scale=self.scale,
+            surface, np.take(self.sample_points, take, axis=0), self.sample_rows[take], self.sample_cols[take], scale=self.scale,
             pool=pool, workers=workers,
         )
         self.error[take] = closest.distance
@@ -690,7 +735,7 @@ def _fit_region(
         nets = assemble_nets(corners, d["position"], d["tu"], d["tv"], d["twist"], hu, hv)
         surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
         dirty = None if first else np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
-        state.measure(surface, dirty)
+        state.measure(surface, dirty, pool, workers)
         first = False
         stat = state.leaf_statistic(surface, options.threshold, options.quantile, pool, workers)
         ok = np.isnan(stat) | (stat <= options.threshold)
@@ -881,7 +926,10 @@ def final_errors(
     bound = np.full(n, np.nan)
     r, c = own_cells(surface, rows, cols)
     has = surface.owner[r, c] >= 0
-    bound[has] = parametric_distance(surface, points[has], rows[has], cols[has])
+    if has.all():
+        bound = bound_distances(surface, points, rows, cols, pool=pool, workers=workers)
+    else:
+        bound[has] = bound_distances(surface, np.compress(has, points, axis=0), rows[has], cols[has], pool=pool, workers=workers)
     error = bound.copy()
     exact = np.zeros(n, dtype=bool)
     converged = np.zeros(n, dtype=bool)
@@ -889,7 +937,7 @@ def final_errors(
     def measure(take: np.ndarray) -> None:
         if len(take) == 0:
             return
-        closest = measure_distances(surface, points[take], rows[take], cols[take], scale=scale, pool=pool, workers=workers)
+        closest = measure_distances(surface, np.take(points, take, axis=0), rows[take], cols[take], scale=scale, pool=pool, workers=workers)
         error[take] = closest.distance
         exact[take] = True
         converged[take] = closest.converged

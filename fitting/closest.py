@@ -145,7 +145,7 @@ def _project_chunk(
     kkt = np.zeros(n, dtype=bool)
     active = np.arange(n)
     if ev is None:
-        ev = evaluate_nets(nets[patch], u, v, order=2)
+        ev = evaluate_nets(np.take(nets, patch, axis=0), u, v, order=2)
     r = ev[0] - x
     dist = np.sqrt(np.einsum("nk,nk->n", r, r))
     initial = dist.copy()
@@ -189,15 +189,19 @@ def _project_chunk(
         for _ in range(MAX_HALVINGS):
             tu = np.clip(base_u[pending] + alpha * du[pending], 0.0, 1.0)
             tv = np.clip(base_v[pending] + alpha * dv[pending], 0.0, 1.0)
-            q1, qu1, qv1 = evaluate_nets(nets[patch[idx[pending]]], tu, tv, order=1)
-            rt = q1 - x[idx[pending]]
+            at = idx[pending]
+            q1, qu1, qv1 = evaluate_nets(np.take(nets, patch[at], axis=0), tu, tv, order=1)
+            rt = q1 - np.take(x, at, axis=0)
             ft = 0.5 * np.einsum("nk,nk->n", rt, rt)
             slope = guk[pending] * (tu - base_u[pending]) + gvk[pending] * (tv - base_v[pending])
             good = ft <= fk[pending] + ARMIJO * np.minimum(slope, 0.0)
             hit = pending[good]
             u[idx[hit]], v[idx[hit]] = tu[good], tv[good]
             dist[idx[hit]] = np.sqrt(2.0 * ft[good])
-            *_, ok = _first_order(rt[good], qu1[good], qv1[good], tu[good], tv[good], dist[idx[hit]], on_surface)
+            *_, ok = _first_order(
+                np.compress(good, rt, axis=0), np.compress(good, qu1, axis=0), np.compress(good, qv1, axis=0),
+                tu[good], tv[good], dist[idx[hit]], on_surface,
+            )
             stat1[hit] = ok
             accepted[hit] = True
             pending = pending[~good]
@@ -209,8 +213,8 @@ def _project_chunk(
         active = idx[accepted & ~stat1]
         if len(active) == 0:
             break
-        ev = evaluate_nets(nets[patch[active]], u[active], v[active], order=2)
-        r = ev[0] - x[active]
+        ev = evaluate_nets(np.take(nets, patch[active], axis=0), u[active], v[active], order=2)
+        r = ev[0] - np.take(x, active, axis=0)
     return u, v, dist, kkt, initial
 
 
@@ -249,7 +253,7 @@ def lattice_seeds(
             owner, offset = ragged(counts[ps])
             which = order[first[ps][owner] + offset]  # (n,) targets of these patches, by patch
             x = np.zeros((len(ps), width, 3))
-            x[owner, offset] = targets[which] - origin[ps][owner]
+            x[owner, offset] = np.take(targets, which, axis=0) - np.take(origin, ps[owner], axis=0)
             score = np.matmul(x, across[ps])  # (p, width, L): |L - x|^2 - |x|^2
             score += lengths[ps][:, None, :]
             nearest[which] = np.argmin(score, axis=2)[owner, offset]
@@ -288,7 +292,7 @@ def _near_border(surface: BezierSurface, own: np.ndarray, rows: np.ndarray, cols
     """Indices of the samples within ``window`` cells of their own patch's border, or with no patch."""
     ncols = surface.grid_shape[1]
     safe = np.maximum(own, 0)
-    r0, r1, c0, c1 = surface.cells[safe].T
+    r0, r1, c0, c1 = np.take(surface.cells, safe, axis=0).T
     t = cols
     if surface.periodic:
         t = c0 + np.mod(cols - c0, ncols)
@@ -320,7 +324,7 @@ def tensor_seeds(
     list of (N, 3) float
     """
     ncols = surface.grid_shape[1]
-    r0, r1, c0, c1 = surface.cells[patch].T
+    r0, r1, c0, c1 = np.take(surface.cells, patch, axis=0).T
     i = rows - r0
     j = np.mod(cols - c0, ncols) if surface.periodic else cols - c0
     pairs = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))[: (1, 3, 6)[order]]
@@ -417,7 +421,7 @@ def own_cells(surface: BezierSurface, rows: np.ndarray, cols: np.ndarray) -> tup
 def local_parameters(surface: BezierSurface, patch: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local ``(u, v)`` of grid points on given patches, clamped into ``[0, 1]^2``."""
     ncols = surface.grid_shape[1]
-    r0, r1, c0, c1 = surface.cells[patch].T
+    r0, r1, c0, c1 = np.take(surface.cells, patch, axis=0).T
     t = np.asarray(cols, dtype=np.float64)
     if surface.periodic:
         t = c0 + np.mod(t - c0, ncols)
@@ -476,7 +480,7 @@ def surface_distance(
     def consider(
         sample: np.ndarray, patch: np.ndarray, u0: np.ndarray, v0: np.ndarray, seed: list[np.ndarray] | None = None
     ) -> tuple[np.ndarray, ...]:
-        u, v, d, ok, d0 = project(nets, patch, targets[sample], u0, v0, scale=scale, seed=seed)
+        u, v, d, ok, d0 = project(nets, patch, np.take(targets, sample, axis=0), u0, v0, scale=scale, seed=seed)
         # several pairs per sample: keep the smallest distance of each sample
         before = best[sample]
         np.minimum.at(best, sample, d)
@@ -505,18 +509,18 @@ def surface_distance(
     sample, slot = np.nonzero(cand >= 0)
     patch = cand[sample, slot]
     sample = border[sample]
-    near = surface.box_distance(patch, targets[sample]) < best[sample]
+    near = surface.box_distance(patch, np.take(targets, sample, axis=0)) < best[sample]
     sample, patch = sample[near], patch[near]
     if len(sample):
         u0, v0 = local_parameters(surface, patch, rows[sample], cols[sample])
         consider(sample, patch, u0, v0)
-        u0, v0, _ = lattice_seeds(nets, patch, targets[sample])
+        u0, v0, _ = lattice_seeds(nets, patch, np.take(targets, sample, axis=0))
         consider(sample, patch, u0, v0)
     # 3. the own patch again from its lattice point nearest to the sample, wherever that point is
     #    nearer than the minimum found (another basin: a patch curved enough to hold two minima)
     #    or the first solution lies on the patch's border or did not converge
     if len(has):
-        lu, lv, ld = lattice_seeds(nets, own[has], targets[has])
+        lu, lv, ld = lattice_seeds(nets, own[has], np.take(targets, has, axis=0))
         again = (ld < best[has]) | own_edge[has]
         if again.any():
             consider(has[again], own[has][again], lu[again], lv[again])
@@ -527,7 +531,7 @@ def surface_distance(
                           np.linalg.norm(corners[:, 2] - corners[:, 1], axis=1))  # the patch's diagonal
         far = has[best[has] > FAR_FRACTION * size[own[has]]]
         if len(far):
-            lu, lv, ld = lattice_seeds(nets, own[far], targets[far], size=FINE_LATTICE)
+            lu, lv, ld = lattice_seeds(nets, own[far], np.take(targets, far, axis=0), size=FINE_LATTICE)
             finer = ld < best[far]
             if finer.any():
                 consider(far[finer], own[far][finer], lu[finer], lv[finer])

@@ -167,7 +167,8 @@ def normal_equations(
     group = group.ravel()
     g_rows, g_cols, g_vals = [], [], []
     moment = np.zeros((size, 3))
-    data = np.where(valid[..., None], points, 0.0)
+    flat_data = np.where(valid[..., None], points, 0.0).reshape(-1, 3)
+    flat_valid = valid.ravel()
     for g, (h_u, h_v) in enumerate(shapes):
         leaves = np.flatnonzero(group == g)
         r0, r1, c0, c1 = cells[leaves].T
@@ -180,8 +181,9 @@ def normal_equations(
         own_j = (j[None, :] < h_v) | ((c1[:, None] == cols - 1) & (not periodic))
         if periodic:
             cj = np.mod(cj, cols)
-        mask = valid[ri[:, :, None], cj[:, None, :]] & own_i[:, :, None] & own_j[:, None, :]  # (p, I, J)
-        x = data[ri[:, :, None], cj[:, None, :]]  # (p, I, J, 3)
+        at = ri[:, :, None] * cols + cj[:, None, :]  # (p, I, J): flat grid index of each lattice sample
+        mask = np.take(flat_valid, at) & own_i[:, :, None] & own_j[:, None, :]  # (p, I, J)
+        x = np.take(flat_data, at, axis=0)  # (p, I, J, 3)
         bu = _leaf_basis(int(h_u), float(h_u))  # (I, 4)
         bv = _leaf_basis(int(h_v), float(h_v))  # (J, 4)
         weight = mask.astype(np.float64)

@@ -304,7 +304,7 @@ class BezierSurface:
         out = [np.empty((len(patch), 3)) for _ in range(count)]
         for start in range(0, len(patch), CHUNK):
             sl = slice(start, start + CHUNK)
-            for dst, src in zip(out, evaluate_nets(self.control_nets[patch[sl]], u[sl], v[sl], order=order)):
+            for dst, src in zip(out, evaluate_nets(np.take(self.control_nets, patch[sl], axis=0), u[sl], v[sl], order=order)):
                 dst[sl] = src
         return out
 
@@ -340,8 +340,8 @@ class BezierSurface:
         """``(N,)``: distance of each point to its patch's control-net box, a lower bound of its
         distance to the patch."""
         frame, lo, hi = self.net_frames
-        y = np.einsum("nij,nj->ni", frame[patch], points)
-        gap = np.maximum(lo[patch] - y, 0.0) + np.maximum(y - hi[patch], 0.0)
+        y = np.einsum("nij,nj->ni", np.take(frame, patch, axis=0), points)
+        gap = np.maximum(np.take(lo, patch, axis=0) - y, 0.0) + np.maximum(y - np.take(hi, patch, axis=0), 0.0)
         return np.sqrt(np.einsum("nk,nk->n", gap, gap))
 
     def locate(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

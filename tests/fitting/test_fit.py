@@ -315,12 +315,15 @@ def test_bad_options_give_clear_errors(options, message):
 def test_fit_is_deterministic_and_independent_of_the_threads(monkeypatch):
     # small pieces: this grid's distances are shared out over the threads, several pieces each
     monkeypatch.setattr(adaptive, "PARALLEL_SAMPLES", 100)
+    monkeypatch.setattr(adaptive, "PARALLEL_BOUNDS", 100)
     monkeypatch.setattr(adaptive, "PIECE_SAMPLES", 500)
     a = fit(vase(noise=0.01, rng=7), threshold=0.03, workers=1)
     b = fit(vase(noise=0.01, rng=7), threshold=0.03, workers=3)
     assert np.array_equal(a.control_nets, b.control_nets)
     assert np.array_equal(a.cells, b.cells)
     assert np.array_equal(a.errors, b.errors, equal_nan=True)
+    assert np.array_equal(a.error_bounds, b.error_bounds, equal_nan=True)
+    assert np.array_equal(a.parametric_errors, b.parametric_errors, equal_nan=True)
     with pytest.raises(FitParameterError, match="workers"):
         fit(vase(), threshold=0.03, workers=0)
 
