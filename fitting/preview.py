@@ -6,8 +6,12 @@ Panels, left to right:
    space (columns across, row 0 at the bottom), coloured by subdivision depth, over the grid's
    samples; squares left above the threshold are outlined in red, rejected samples and cut edges
    marked.
-2. **Deviation**: every sample's closest-point distance to the surface as a heat map, from 0 to
-   twice the threshold; samples beyond the threshold in magenta.
+2. **Deviation**: every sample's distance to the surface as a heat map, from 0 to twice the
+   threshold, as the report counts it (``FitResult.error_bounds``): the exact closest-point
+   distance wherever the sample's upper bound (its distance at its own grid parameter) reaches
+   the threshold, that bound below it (so a sample is drawn at most as far as it may be, and
+   never over the threshold unless it is); samples beyond the threshold in magenta. Every
+   sample's exact distance (``FitResult.errors``) would cost about as much again as the fit.
 3. **Shaded surface**: the emitted surface tessellated (about :data:`SHADED_QUADS` quads), drawn
    with a z-buffer (all triangles at once in numpy) and smooth-shaded from the surface's own
    normals (Lambert from both sides, two lights), turned so the grid's rows go up and seen from
@@ -122,11 +126,13 @@ def _mosaic(result: Any) -> np.ndarray:
 
 def _deviation(result: Any) -> np.ndarray:
     threshold = result.options.threshold
-    err = result.errors
+    err = result.error_bounds  # exact wherever it reaches the threshold, an upper bound below it
     fitted = result.fitted
     final = err[fitted]
     over = int((final > threshold).sum())
-    img = _canvas(f"deviation 0-{2 * threshold:g} {result.grid.units}: {over} samples over {threshold:g}")
+    img = _canvas(
+        f"deviation 0-{2 * threshold:g} {result.grid.units} (a bound; exact from {threshold:g}): {over} samples over"
+    )
     shape = err.shape
     level = np.clip(np.nan_to_num(err / (2 * threshold), nan=0.0), 0.0, 1.0)
     colours = cv2.applyColorMap((level * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)

@@ -150,3 +150,12 @@ def test_the_nearest_triangle_wins_each_pixel() -> None:
         target = np.zeros((100, 100, 3), np.uint8)
         preview._rasterise(target, x, y, depth, np.array(triangles), np.ones(6), np.concatenate(colour))
         assert (target[:, 51:] == (255, 0, 0)).all() and (target[:, :50] == (0, 0, 255)).all()
+
+
+def test_the_deviation_map_draws_the_reports_distances_without_every_exact_one(tmp_path: Path) -> None:
+    result = fit(vase(rows=40, cols=72, noise=0.02, rng=2), threshold=0.05, max_depth=2)
+    write_preview(result, tmp_path / "p.png")
+    assert "errors" not in vars(result), "FitResult.errors (every sample projected) is not computed"
+    bounds, exact = result.error_bounds[result.fitted], result.errors[result.fitted]
+    assert (bounds * (1 + 1e-12) >= exact).all() and np.array_equal(bounds > 0.05, exact > 0.05)
+    assert result.report()["final"]["over_threshold"] == int((exact > 0.05).sum()) > 0
