@@ -331,7 +331,7 @@ def measure_distances(
 
 
 def bound_distances(
-    surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, *,
+    surface: BezierSurface, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, own: np.ndarray, *,
     pool: ThreadPoolExecutor | None = None, workers: int = 1,
 ) -> np.ndarray:
     """:func:`~lasersurf.fitting.closest.parametric_distance`, shared out over threads when worth it.
@@ -344,7 +344,9 @@ def bound_distances(
     ----------
     points : (N, 3) float
     rows, cols : (N,) int
-        Grid index of each sample; every sample's cell has a patch.
+        Grid index of each sample.
+    own : (N,) int
+        Its own patch, the owner of its cell (there must be one).
 
     Returns
     -------
@@ -352,9 +354,7 @@ def bound_distances(
     """
     n = len(rows)
     if pool is None or workers < 2 or n < PARALLEL_BOUNDS:
-        return parametric_distance(surface, points, rows, cols)
-    r, c = own_cells(surface, rows, cols)
-    own = surface.owner[r, c]
+        return parametric_distance(surface, points, rows, cols, patch=own)
     reach = np.cumsum(np.bincount(own, minlength=surface.patch_count))
     first = np.searchsorted(reach, np.arange(1, workers) * (n / workers))  # the last patch of each run
     piece = np.searchsorted(first, own, side="left")
@@ -363,7 +363,9 @@ def bound_distances(
     def run(k: int) -> None:
         take = np.flatnonzero(piece == k)
         if len(take):
-            out[take] = parametric_distance(surface, np.take(points, take, axis=0), rows[take], cols[take])
+            out[take] = parametric_distance(
+                surface, np.take(points, take, axis=0), rows[take], cols[take], patch=own[take]
+            )
 
     list(pool.map(run, range(workers)))
     return out
@@ -398,6 +400,9 @@ class _Region:
         self.container = np.empty(0, dtype=np.int64)
         self.sample_rows, self.sample_cols = np.nonzero(self.valid)
         self.sample_points = self.points[self.sample_rows, self.sample_cols]
+        # each sample's half-open cell (the grid's last row and column close the cells next to them), flat
+        cell_c = np.mod(self.sample_cols, self.ncells) if self.periodic else np.minimum(self.sample_cols, self.ncells - 1)
+        self.sample_cell = np.minimum(self.sample_rows, self.rows - 2) * self.ncells + cell_c
         self.error = np.full(len(self.sample_rows), np.nan)  # per sample: exact, or an upper bound
         self.exact = np.zeros(len(self.sample_rows), dtype=bool)
 
@@ -546,7 +551,8 @@ class _Region:
     # -- errors --------------------------------------------------------------------------------
 
     def measure(
-        self, surface: BezierSurface, dirty: np.ndarray | None, pool: ThreadPoolExecutor | None, workers: int
+        self, surface: BezierSurface, dirty: np.ndarray | None, leaf: np.ndarray, pool: ThreadPoolExecutor | None,
+        workers: int,
     ) -> None:
         """Upper bounds of the distances of the samples whose candidate patches include a changed leaf.
 
@@ -577,7 +583,7 @@ class _Region:
                 if len(take) == 0:
                     return
         points = self.sample_points if isinstance(take, slice) else np.take(self.sample_points, take, axis=0)
-        self.error[take] = bound_distances(surface, points, rr[take], cc[take], pool=pool, workers=workers)
+        self.error[take] = bound_distances(surface, points, rr[take], cc[take], leaf[take], pool=pool, workers=workers)
         self.exact[take] = False
 
     def project(self, surface: BezierSurface, take: np.ndarray, pool: ThreadPoolExecutor | None, workers: int) -> None:
@@ -592,12 +598,11 @@ class _Region:
     def sample_leaves(self, surface: BezierSurface) -> np.ndarray:
         """The leaf of each sample: the one owning its half-open cell (the grid's last row and
         column close the cells next to them)."""
-        r = np.minimum(self.sample_rows, self.rows - 2)
-        c = np.mod(self.sample_cols, self.ncells) if self.periodic else np.minimum(self.sample_cols, self.ncells - 1)
-        return surface.owner[r, c]
+        return np.take(surface.owner.ravel(), self.sample_cell)
 
     def leaf_statistic(
-        self, surface: BezierSurface, threshold: float, quantile: float, pool: ThreadPoolExecutor | None, workers: int
+        self, surface: BezierSurface, leaf: np.ndarray, threshold: float, quantile: float,
+        pool: ThreadPoolExecutor | None, workers: int,
     ) -> np.ndarray:
         """Per leaf: the maximum (or the quantile statistic) of its samples' errors; NaN when none.
 
@@ -607,7 +612,6 @@ class _Region:
         rejects the leaf), until every leaf's answer is the one the exact distances give: the
         returned statistic is then over the threshold exactly where the exact one is.
         """
-        leaf = self.sample_leaves(surface)
         count = surface.patch_count
         if quantile >= 1.0:
             present = np.bincount(leaf, minlength=count) > 0
@@ -735,9 +739,10 @@ def _fit_region(
         nets = assemble_nets(corners, d["position"], d["tu"], d["tv"], d["twist"], hu, hv)
         surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
         dirty = None if first else np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
-        state.measure(surface, dirty, pool, workers)
+        leaf = state.sample_leaves(surface)
+        state.measure(surface, dirty, leaf, pool, workers)
         first = False
-        stat = state.leaf_statistic(surface, options.threshold, options.quantile, pool, workers)
+        stat = state.leaf_statistic(surface, leaf, options.threshold, options.quantile, pool, workers)
         ok = np.isnan(stat) | (stat <= options.threshold)
         stuck = (hu < 2) | (hv < 2) | (levels >= options.max_depth)
         status = np.where(ok, ACCEPTED, np.where(stuck, FLAGGED, PENDING))
@@ -840,19 +845,19 @@ def fit(
     if not (isinstance(workers, int) and workers >= 1):
         raise FitParameterError(f"workers: expected an integer >= 1, got {workers!r}")
     start = time.perf_counter()
-    seg = segment(
-        grid, jump=options.jump if options.cuts else np.inf, fold_deg=options.fold_deg if options.cuts else 180.0,
-        min_region=options.min_region if options.cuts else 1,
-    )
-    if seg.regions == 0:
-        raise GridError(
-            f"no region of the {grid.shape[0]} x {grid.shape[1]} grid can be fitted: all {grid.valid_count} samples "
-            f"were rejected (cuts at {seg.cut_edges} edges leave no region of {options.min_region} samples and "
-            f"{MIN_SAMPLES} x {MIN_SAMPLES} extent; try a larger --jump or a smaller min_region)"
-        )
-    scale = grid.extent()
     fits: list[tuple[int, _RegionFit, tuple[int, int]]] = []
     with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        seg = segment(
+            grid, jump=options.jump if options.cuts else np.inf, fold_deg=options.fold_deg if options.cuts else 180.0,
+            min_region=options.min_region if options.cuts else 1, pool=pool,
+        )
+        if seg.regions == 0:
+            raise GridError(
+                f"no region of the {grid.shape[0]} x {grid.shape[1]} grid can be fitted: all {grid.valid_count} "
+                f"samples were rejected (cuts at {seg.cut_edges} edges leave no region of {options.min_region} "
+                f"samples and {MIN_SAMPLES} x {MIN_SAMPLES} extent; try a larger --jump or a smaller min_region)"
+            )
+        scale = grid.extent()
         for k in range(seg.regions):
             sub, offset = _region_grid(grid, seg, k)
             fits.append((k, _fit_region(sub, options, scale, pool, workers), offset))
@@ -924,12 +929,14 @@ def final_errors(
     """
     n = len(rows)
     bound = np.full(n, np.nan)
-    r, c = own_cells(surface, rows, cols)
-    has = surface.owner[r, c] >= 0
+    own = surface.owner[own_cells(surface, rows, cols)]
+    has = own >= 0
     if has.all():
-        bound = bound_distances(surface, points, rows, cols, pool=pool, workers=workers)
+        bound = bound_distances(surface, points, rows, cols, own, pool=pool, workers=workers)
     else:
-        bound[has] = bound_distances(surface, np.compress(has, points, axis=0), rows[has], cols[has], pool=pool, workers=workers)
+        bound[has] = bound_distances(
+            surface, np.compress(has, points, axis=0), rows[has], cols[has], own[has], pool=pool, workers=workers
+        )
     error = bound.copy()
     exact = np.zeros(n, dtype=bool)
     converged = np.zeros(n, dtype=bool)

@@ -386,7 +386,9 @@ def tensor_seeds(
     return out
 
 
-def parametric_distance(surface: BezierSurface, targets: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def parametric_distance(
+    surface: BezierSurface, targets: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, patch: np.ndarray | None = None
+) -> np.ndarray:
     """``|Q(u_i, v_i) - x_i|`` on each sample's own patch at its own grid parameter.
 
     Any point of the surface is at least as far from a sample as its closest point, so this is
@@ -398,13 +400,17 @@ def parametric_distance(surface: BezierSurface, targets: np.ndarray, rows: np.nd
     targets : (N, 3) float
     rows, cols : (N,) int
         Grid index of each sample.
+    patch : (N,) int, optional
+        Each sample's own patch (the owner of its cell, :func:`own_cells`) when already known.
 
     Returns
     -------
     (N,) float
     """
-    r, c = own_cells(surface, rows, cols)
-    (q,) = tensor_seeds(surface, surface.owner[r, c], rows, cols, order=0)
+    if patch is None:
+        r, c = own_cells(surface, rows, cols)
+        patch = surface.owner[r, c]
+    (q,) = tensor_seeds(surface, patch, rows, cols, order=0)
     d = q - targets
     return np.sqrt(np.einsum("nk,nk->n", d, d))  # as the projection's own start: bit for bit
 

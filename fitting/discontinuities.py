@@ -25,6 +25,7 @@ Each region is then fitted by the paper's method on its own (see :mod:`lasersurf
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -219,7 +220,8 @@ def _normals(grid: Grid, keep_rows: np.ndarray, keep_cols: np.ndarray) -> np.nda
 
 
 def segment(
-    grid: Grid, *, jump: float = 4.0, fold_deg: float = 150.0, grazing_deg: float = 90.0, min_region: int = 32
+    grid: Grid, *, jump: float = 4.0, fold_deg: float = 150.0, grazing_deg: float = 90.0, min_region: int = 32,
+    pool: Executor | None = None,
 ) -> Segmentation:
     """Cut a grid at its discontinuities and split it into regions.
 
@@ -239,6 +241,8 @@ def segment(
         grazing views along silhouettes, where the data are least reliable (90: never).
     min_region : int
         Regions with fewer samples are rejected.
+    pool : concurrent.futures.Executor, optional
+        Threads for the two directions' cuts (the result is the same).
 
     Returns
     -------
@@ -248,21 +252,25 @@ def segment(
     valid = grid.valid
     rows, cols = grid.shape
     periodic = grid.periodic
-    d_rows = pts[1:] - pts[:-1]  # (R-1, C, 3)
-    a, b = _col_shift(pts, periodic)
-    d_cols = b - a  # (R, C'-1, 3)
-    len_rows = np.linalg.norm(d_rows, axis=2)
-    len_cols = np.linalg.norm(d_cols, axis=2)
-    cut_rows = ~np.isfinite(len_rows)
-    cut_cols = ~np.isfinite(len_cols)
-    if np.isfinite(jump):
-        with np.errstate(invalid="ignore"):
-            cut_rows |= len_rows > jump * local_spacing(len_rows, axis=0)
-            cut_cols |= len_cols > jump * local_spacing(len_cols, axis=1, periodic=periodic)
-    if fold_deg < 180.0:
-        cos_fold = np.cos(np.radians(fold_deg))
-        cut_rows |= _folds(d_rows, len_rows, cos_fold, axis=0, periodic=False)
-        cut_cols |= _folds(d_cols, len_cols, cos_fold, axis=1, periodic=periodic)
+
+    def cut(axis: int) -> np.ndarray:
+        """The edges along ``axis`` cut at a jump or a fold (no sample at an end: cut too)."""
+        if axis == 0:
+            d = pts[1:] - pts[:-1]  # (R-1, C, 3)
+        else:
+            a, b = _col_shift(pts, periodic)
+            d = b - a  # (R, C'-1, 3)
+        length = np.linalg.norm(d, axis=2)
+        out = ~np.isfinite(length)
+        if np.isfinite(jump):
+            with np.errstate(invalid="ignore"):
+                out |= length > jump * local_spacing(length, axis=axis, periodic=periodic and axis == 1)
+        if fold_deg < 180.0:
+            out |= _folds(d, length, np.cos(np.radians(fold_deg)), axis=axis, periodic=periodic and axis == 1)
+        return out
+
+    # the two directions are independent: one thread each when there are threads
+    cut_rows, cut_cols = (map if pool is None else pool.map)(cut, (0, 1))
     grazing = np.zeros_like(valid)
     if grazing_deg < 90.0:
         keep_r = ~cut_rows & valid[1:] & valid[:-1]
