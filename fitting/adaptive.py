@@ -37,6 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.ndimage import maximum_filter
 
+from lasersurf.fitting.blas import one_blas_thread
 from lasersurf.fitting.closest import WINDOW, Closest, own_cells, parametric_distance, surface_distance
 from lasersurf.fitting.continuity import Continuity, measure_continuity
 from lasersurf.fitting.discontinuities import Segmentation, circular_span, segment
@@ -181,7 +182,7 @@ class FitResult:
     @cached_property
     def _closest(self) -> Closest:
         rr, cc = np.nonzero(self.grid.valid)
-        with ThreadPoolExecutor(self.workers) if self.workers > 1 else nullcontext() as pool:
+        with one_blas_thread(), ThreadPoolExecutor(self.workers) if self.workers > 1 else nullcontext() as pool:
             return measure_distances(
                 self.surface, self.grid.points[rr, cc], rr, cc, scale=self.grid.extent(), pool=pool,
                 workers=self.workers,
@@ -846,7 +847,7 @@ def fit(
         raise FitParameterError(f"workers: expected an integer >= 1, got {workers!r}")
     start = time.perf_counter()
     fits: list[tuple[int, _RegionFit, tuple[int, int]]] = []
-    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+    with one_blas_thread(), ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         seg = segment(
             grid, jump=options.jump if options.cuts else np.inf, fold_deg=options.fold_deg if options.cuts else 180.0,
             min_region=options.min_region if options.cuts else 1, pool=pool,

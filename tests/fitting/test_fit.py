@@ -404,3 +404,25 @@ def test_the_owner_map_is_each_cells_patch(periodic):
         owner_map(overlapping, (rows, cols), periodic)
     with pytest.raises(FitParameterError, match="overlap"):
         owner_map(np.array([[0, 2, 0, 3], [1, 3, 2, 4]]), (rows, cols), periodic)
+
+
+def test_a_fit_runs_on_one_blas_thread_and_restores_the_count(monkeypatch):
+    from lasersurf.fitting import blas
+
+    api = blas._openblas()
+    if api is None:
+        pytest.skip("numpy has no OpenBLAS of its own here")
+    set_threads, get_threads = api
+    before = get_threads()
+    seen = []
+    measure = adaptive.final_errors
+
+    def spy(*args, **kwargs):
+        seen.append(get_threads())
+        return measure(*args, **kwargs)
+
+    monkeypatch.setattr(adaptive, "final_errors", spy)
+    with blas.one_blas_thread():  # nested: still one thread inside, restored by the outermost
+        fit(vase(rows=20, cols=36), threshold=0.05)
+        assert get_threads() == 1
+    assert seen == [1] and get_threads() == before
