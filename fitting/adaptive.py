@@ -46,7 +46,7 @@ from lasersurf.fitting.grid import MIN_SAMPLES, Grid
 from lasersurf.fitting.least_squares import normal_equations, solve, vertex_map
 from lasersurf.fitting.options import FitOptions
 from lasersurf.fitting.stencil import assemble_nets, collapsed_rows, fill_holes, vertex_data
-from lasersurf.fitting.surface import BezierSurface, evaluate_nets, owner_map
+from lasersurf.fitting.surface import BezierSurface, evaluate_nets, owner_map, with_owner
 from lasersurf.fitting.trimming import bridged_coverage, data_triangles, stray_cells, suspect_cells, trim
 
 PENDING, ACCEPTED, FLAGGED = 0, 1, 2
@@ -738,7 +738,7 @@ def _fit_region(
         hv = (cells[:, 3] - cells[:, 2]).astype(np.float64)
         d = state.data
         nets = assemble_nets(corners, d["position"], d["tu"], d["tv"], d["twist"], hu, hv)
-        surface = BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units)
+        surface = with_owner(BezierSurface(nets, cells, levels, grid.shape, grid.periodic, grid.units), owner)
         dirty = None if first else np.flatnonzero(~(nets == tested).all(axis=(1, 2, 3)))
         leaf = state.sample_leaves(surface)
         state.measure(surface, dirty, leaf, pool, workers)
@@ -1013,9 +1013,12 @@ def _region_grid(grid: Grid, seg: Segmentation, region: int) -> tuple[Grid, tupl
     else:
         c_idx = np.flatnonzero(c_any)
         c0, width, periodic = int(c_idx[0]), int(c_idx[-1]) - int(c_idx[0]) + 1, False
-    take_c = np.mod(c0 + np.arange(width), cols)
-    pts = grid.points[r0:r1][:, take_c]
-    pts = np.where(mine[r0:r1][:, take_c][..., None], pts, np.nan)
+    if c0 == 0 and width == cols:
+        pts, inside = grid.points[r0:r1], mine[r0:r1]
+    else:
+        take_c = np.mod(c0 + np.arange(width), cols)
+        pts, inside = grid.points[r0:r1][:, take_c], mine[r0:r1][:, take_c]
+    pts = np.where(inside[..., None], pts, np.nan)
     return Grid(pts, periodic=periodic, units=grid.units), (r0, c0)
 
 

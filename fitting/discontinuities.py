@@ -41,6 +41,8 @@ SPACING_WINDOW = 9
 SPACING_PERCENTILE = 25
 #: The window's order statistic (from 0) that percentile is (as :func:`scipy.ndimage.percentile_filter` takes it).
 SPACING_RANK = int(SPACING_WINDOW * SPACING_PERCENTILE / 100.0)
+#: Values per block of rows of the window's order statistic (a few arrays of it stay in the cache).
+RANK_BLOCK = 1 << 15
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,26 +151,36 @@ def local_spacing(lengths: np.ndarray, *, axis: int, periodic: bool = False) -> 
 
 def _window_rank(a: np.ndarray, rank: int, size: int, *, axis: int, wrap: bool) -> np.ndarray:
     """The ``rank``-th smallest (from 0) of the ``size`` values centred on each one along ``axis``
-    (``size`` odd; past the ends the end value repeats, or the values wrap round): what
-    :func:`scipy.ndimage.rank_filter` gives with ``mode`` ``"nearest"`` or ``"wrap"``.
+    of a 2-D array (``size`` odd; past the ends the end value repeats, or the values wrap round):
+    what :func:`scipy.ndimage.rank_filter` gives with ``mode`` ``"nearest"`` or ``"wrap"``.
 
     The ``rank + 1`` smallest values of each window are kept in order as the window's values come
-    in (each goes in by a minimum and a maximum per place): no sort, only whole-array operations.
+    in (each goes in by a minimum and a maximum per place): no sort, only whole-array operations,
+    on blocks of rows of about :data:`RANK_BLOCK` values that stay in the cache.
     """
     half = size // 2
     pad = [(0, 0)] * a.ndim
     pad[axis] = (half, half)
     padded = np.pad(a, pad, mode="wrap" if wrap else "edge")
-    n = a.shape[axis]
-    low = [np.full(a.shape, np.inf) for _ in range(rank + 1)]
-    spare = np.empty(a.shape)
-    for k in range(size):
-        x = padded[k : k + n] if axis == 0 else padded[:, k : k + n]
-        for i in range(rank, 0, -1):
-            np.maximum(low[i - 1], x, out=spare)
-            np.minimum(low[i], spare, out=low[i])
-        np.minimum(low[0], x, out=low[0])
-    return low[rank]
+    rows, cols = a.shape
+    out = np.empty(a.shape)
+    step = max(1, RANK_BLOCK // max(cols, 1))
+    low = [np.empty((step, cols)) for _ in range(rank + 1)]
+    spare = np.empty((step, cols))
+    for r0 in range(0, rows, step):
+        r1 = min(rows, r0 + step)
+        kept = [smallest[: r1 - r0] for smallest in low]
+        work = spare[: r1 - r0]
+        for smallest in kept:
+            smallest.fill(np.inf)
+        for k in range(size):
+            x = padded[r0 + k : r1 + k] if axis == 0 else padded[r0:r1, k : k + cols]
+            for i in range(rank, 0, -1):
+                np.maximum(kept[i - 1], x, out=work)
+                np.minimum(kept[i], work, out=kept[i])
+            np.minimum(kept[0], x, out=kept[0])
+        out[r0:r1] = kept[rank]
+    return out
 
 
 def view_directions(grid: Grid, keep_rows: np.ndarray, keep_cols: np.ndarray) -> np.ndarray:

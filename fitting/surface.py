@@ -151,6 +151,14 @@ def owner_map(cells: np.ndarray, grid_shape: tuple[int, int], periodic: bool) ->
     return owner
 
 
+def with_owner(surface: BezierSurface, owner: np.ndarray) -> BezierSurface:
+    """``surface`` with :attr:`BezierSurface.owner` set to ``owner``, the map :func:`owner_map`
+    has already built from the same cells (so it is not built again); returns ``surface``."""
+    owner.setflags(write=False)
+    surface.__dict__["owner"] = owner  # where the cached property keeps what it computes
+    return surface
+
+
 def restriction_matrices(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(N, 4, 4)``: the control points of a cubic Bezier curve restricted to ``[a, b]``.
 

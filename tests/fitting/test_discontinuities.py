@@ -110,11 +110,15 @@ def test_a_grid_that_is_all_cuts_gives_one_clear_error(points, message):
         fit(Grid(points), threshold=0.1)
 
 
+@pytest.mark.parametrize("block", [1 << 15, 50])  # one block of rows, or blocks of two rows
 @pytest.mark.parametrize("axis, periodic", [(0, False), (1, False), (1, True)])
-def test_local_spacing_is_scipys_percentile_filter(axis, periodic):
+def test_local_spacing_is_scipys_percentile_filter(axis, periodic, block, monkeypatch):
     from scipy.ndimage import percentile_filter
 
+    from lasersurf.fitting import discontinuities
     from lasersurf.fitting.discontinuities import SPACING_PERCENTILE, SPACING_WINDOW, local_spacing
+
+    monkeypatch.setattr(discontinuities, "RANK_BLOCK", block)
 
     rng = np.random.default_rng(3)
     lengths = rng.random((37, 23)) * rng.choice([1.0, 10.0], size=(37, 23))
