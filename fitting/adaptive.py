@@ -184,7 +184,7 @@ class FitResult:
         rr, cc = np.nonzero(self.grid.valid)
         with one_blas_thread(), ThreadPoolExecutor(self.workers) if self.workers > 1 else nullcontext() as pool:
             return measure_distances(
-                self.surface, self.grid.points[rr, cc], rr, cc, scale=self.grid.extent(), pool=pool,
+                self.surface, _samples(self.grid), rr, cc, scale=self.grid.extent(), pool=pool,
                 workers=self.workers,
             )
 
@@ -286,6 +286,11 @@ class FitResult:
             f"{self.grid.units} (p99 {final['p99_error']:.4g}, max {final['max_error']:.4g}); "
             f"{final['unaccepted']} squares were left at their minimum size or the maximum depth"
         )
+
+
+def _samples(grid: Grid) -> np.ndarray:
+    """``(N, 3)``: the valid samples in the order of ``np.nonzero(grid.valid)`` (row by row)."""
+    return np.compress(grid.valid.ravel(), grid.points.reshape(-1, 3), axis=0)
 
 
 def _initial_lines(count: int, squares: int, *, periodic: bool) -> np.ndarray:
@@ -400,7 +405,7 @@ class _Region:
         self.derived = np.empty(0, dtype=bool)
         self.container = np.empty(0, dtype=np.int64)
         self.sample_rows, self.sample_cols = np.nonzero(self.valid)
-        self.sample_points = self.points[self.sample_rows, self.sample_cols]
+        self.sample_points = _samples(grid)
         # each sample's half-open cell (the grid's last row and column close the cells next to them), flat
         cell_c = np.mod(self.sample_cols, self.ncells) if self.periodic else np.minimum(self.sample_cols, self.ncells - 1)
         self.sample_cell = np.minimum(self.sample_rows, self.rows - 2) * self.ncells + cell_c
@@ -867,7 +872,7 @@ def fit(
         rr, cc = np.nonzero(grid.valid)
         fitted = ~seg.rejected[rr, cc]
         final = final_errors(
-            surface, grid.points[rr, cc], rr, cc, fitted, options.threshold, scale=scale, pool=pool, workers=workers
+            surface, _samples(grid), rr, cc, fitted, options.threshold, scale=scale, pool=pool, workers=workers
         )
     bound, error, exact, converged = (np.full(grid.shape, fill) for fill in (np.nan, np.nan, False, False))
     for out, values in zip((bound, error, exact, converged), final):

@@ -189,8 +189,12 @@ def collapsed_rows(points: np.ndarray, valid: np.ndarray, *, rtol: float = 1e-9)
     rtol : float
         Coincidence tolerance relative to the grid's extent.
     """
-    lo = np.where(valid[..., None], points, np.inf).min(axis=1)  # (R, 3)
-    hi = np.where(valid[..., None], points, -np.inf).max(axis=1)
+    lo = np.empty((len(points), 3))
+    hi = np.empty((len(points), 3))
+    for k in range(3):  # a coordinate at a time: a row's reduction then runs along contiguous values
+        coord = np.where(valid, points[..., k], np.nan)
+        lo[:, k] = np.fmin.reduce(coord, axis=1, initial=np.inf)  # NaN (no sample) passed over
+        hi[:, k] = np.fmax.reduce(coord, axis=1, initial=-np.inf)
     spread = np.where(valid.sum(axis=1)[:, None] >= 2, hi - lo, np.inf).max(axis=1)
     extent = np.linalg.norm(hi.max(axis=0) - lo.min(axis=0))
     return spread <= rtol * extent

@@ -426,3 +426,20 @@ def test_a_fit_runs_on_one_blas_thread_and_restores_the_count(monkeypatch):
         fit(vase(rows=20, cols=36), threshold=0.05)
         assert get_threads() == 1
     assert seen == [1] and get_threads() == before
+
+
+def test_collapsed_rows_are_the_rows_whose_valid_samples_coincide():
+    from lasersurf.fitting.stencil import collapsed_rows
+
+    rng = np.random.default_rng(4)
+    points = rng.random((12, 9, 3))
+    points[[2, 7]] = points[[2, 7], :1]  # two poles
+    points[5] = np.nan  # a row without samples, one with a single sample, one pole with holes
+    points[8, 1:] = np.nan
+    points[10] = points[10, :1]
+    points[10, ::2] = np.nan
+    valid = ~np.isnan(points[..., 0])
+    extent = np.linalg.norm(np.nanmax(points, axis=(0, 1)) - np.nanmin(points, axis=(0, 1)))
+    spread = [np.ptp(points[r][valid[r]], axis=0).max() if valid[r].sum() >= 2 else np.inf for r in range(12)]
+    expected = np.array(spread) <= 1e-9 * extent
+    assert expected.sum() == 3 and np.array_equal(collapsed_rows(points, valid), expected)
