@@ -202,7 +202,7 @@ def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *
 
 
 _ONE_FIT = """
-import resource, sys, time
+import sys, time
 from lasersurf.fitting import fit
 from lasersurf.fitting.synthetic import vase
 grid = vase(rows={rows}, cols={cols})
@@ -210,7 +210,8 @@ start, cpu = time.perf_counter(), time.process_time()
 result = fit(grid, threshold={threshold})
 final = result.report()["final"]
 seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+# the new process's own peak (VmHWM): getrusage's ru_maxrss keeps the parent's peak across exec
+rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
 start = time.perf_counter()
 result.errors
 every = time.perf_counter() - start
@@ -221,7 +222,7 @@ print(seconds, cpu, rss, final["patches"], final["max_error"], final["not_conver
 
 def fresh_process(rows: int, cols: int, threshold: float) -> dict:
     """One fit and its report in a new interpreter: wall and CPU time, the process's peak RSS
-    (imports included); then, apart, the exact distance of every sample (``FitResult.errors``)."""
+    (imports included; VmHWM, Linux); then, apart, the exact distance of every sample (``FitResult.errors``)."""
     out = subprocess.run(
         [sys.executable, "-c", _ONE_FIT.format(rows=rows, cols=cols, threshold=threshold)],
         capture_output=True, text=True, check=True,
