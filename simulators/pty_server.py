@@ -18,12 +18,16 @@ import os
 import select
 import termios
 import threading
+import time
 import tty
 
 from lasersurf.simulators.errors import SimulatorError
 from lasersurf.simulators.serial_handlers.protocol_sim import MockBoard, garble
 
 POLL = 0.002  # s of wall time between looks at the firmware's scheduled output
+# The serving loop sleeps with time.sleep, never Event.wait: it runs on the main thread under
+# `lasersurf sim-board`, and a KeyboardInterrupt (Ctrl-C) raised inside Event.wait can leave the
+# event's lock held, so that stop() then hangs in Event.set (seen under load: 3 of 12 test runs).
 BAUD_CONSTANTS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400,
                   57600: termios.B57600, 115200: termios.B115200, 230400: termios.B230400}
 _SPEEDS = {code: rate for rate, code in BAUD_CONSTANTS.items()}
@@ -125,7 +129,7 @@ class PtyServer:
                 if out and client:
                     client = self._send(master, garble(out) if wrong_speed else out)
                 if not client:
-                    self._stop.wait(POLL)  # a hung-up master is always readable: do not spin
+                    time.sleep(POLL)  # a hung-up master is always readable: do not spin
         finally:
             self._close_fds()
 
@@ -136,7 +140,8 @@ class PtyServer:
             try:
                 view = view[os.write(master, view):]
             except BlockingIOError:  # the program reads slower than the board talks: wait for room
-                if self._stop.wait(POLL):
+                time.sleep(POLL)
+                if self._stop.is_set():
                     return False
             except OSError as exc:
                 if exc.errno == errno.EIO:
