@@ -79,7 +79,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from lasersurf.fitting_outputs import check_mesh_step, fit_grid, load_input, write_report  # late: the fit's outputs
     from lasersurf.output_folder import claim, fit_owner  # late: the session reader (OpenCV)
-    from lasersurf.scanning import POISSON_FILE, check_grid_poisson, write_grid_poisson  # late: open3d (Poisson meshing)
 
     options = FitOptions(  # checked before any work
         threshold=args.threshold, initial=args.initial, plane=args.plane, max_depth=args.max_depth,
@@ -92,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         args.input, *grid.shape, grid.valid_count, "periodic" if grid.periodic else "open", grid.units,
     )
     check_mesh_step(grid, args.mesh_step)
-    if args.poisson:
+    if args.poisson:  # only then: the scan's wiring and open3d load in ~1 s, more than a small grid's fit
+        from lasersurf.scanning import POISSON_FILE, check_grid_poisson, write_grid_poisson
+
         check_grid_poisson(grid)
     folder.prepare()  # after every check: nothing is written before
     poisson = write_grid_poisson(args.output, grid) if args.poisson else None

@@ -60,6 +60,15 @@ def test_the_help_of_fit_loads_its_options_not_the_fit():
     assert not loaded & {"lasersurf.fitting.adaptive", "lasersurf.fitting.least_squares", "lasersurf.fitting.grid_io"}
 
 
+def test_a_fit_without_poisson_loads_neither_open3d_nor_the_scan_wiring(tmp_path):
+    out = tmp_path / "out"
+    code = ("from lasersurf.cli import main\n"
+            f"assert main(['-q', 'fit', 'builtin:sphere', '-o', {str(out)!r}, '--threshold', '0.05']) == 0")
+    loaded = _loaded_after(code)
+    assert (out / "report.json").is_file()
+    assert not loaded & {"open3d", "lasersurf.scanning"}
+
+
 def test_the_top_level_help_lists_every_command(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["--help"])
