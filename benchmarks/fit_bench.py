@@ -9,7 +9,8 @@ Run: ``.venv/bin/python -m benchmarks fit_bench`` (geomdl comparison when geomdl
   ratio is of the best times (issue 10: not slower than before).
 - The 1000 x 1000 vase at 0.05 in a fresh process: wall and CPU time of the fit and its report,
   peak RSS of the whole process (issue 14: <= 3 s and <= 1 GB on 2 cores), then the time of the
-  exact distance of every sample (``FitResult.errors``, computed on first use).
+  exact distance of every sample (``FitResult.errors``, computed on first use); alternating with
+  the same in a fresh process of the package before issue 10, for a ratio in the same run.
 - geomdl's ``approximate_surface`` on the 69 x 120 vase at three control grids against ours at a
   threshold of geomdl's max error, both errors the exact closest-point distance (issue 14:
   >= 200x at equal or lower max error).
@@ -203,8 +204,9 @@ def against_baseline(rows: int, cols: int, threshold: float, base: ModuleType, *
 
 _ONE_FIT = """
 import sys, time
-from lasersurf.fitting import fit
-from lasersurf.fitting.synthetic import vase
+sys.path.insert(0, {path!r})
+from {package} import fit
+from {package}.synthetic import vase
 grid = vase(rows={rows}, cols={cols})
 start, cpu = time.perf_counter(), time.process_time()
 result = fit(grid, threshold={threshold})
@@ -212,31 +214,59 @@ final = result.report()["final"]
 seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
 # the new process's own peak (VmHWM): getrusage's ru_maxrss keeps the parent's peak across exec
 rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
-start = time.perf_counter()
-result.errors
-every = time.perf_counter() - start
-print(seconds, cpu, rss, final["patches"], final["max_error"], final["not_converged"], final["unaccepted"],
-      final["exact_samples"], every)
+print(seconds, cpu, rss, final["patches"], final["max_error"])
+if {exact}:
+    start = time.perf_counter()
+    result.errors
+    every = time.perf_counter() - start
+    print(final["not_converged"], final["unaccepted"], final["exact_samples"], every)
 """
 
 
-def fresh_process(rows: int, cols: int, threshold: float) -> dict:
+def fresh_process(rows: int, cols: int, threshold: float, *, base: Path | None = None) -> dict:
     """One fit and its report in a new interpreter: wall and CPU time, the process's peak RSS
-    (imports included; VmHWM, Linux); then, apart, the exact distance of every sample (``FitResult.errors``)."""
+    (imports included; VmHWM, Linux); then, apart, the exact distance of every sample
+    (``FitResult.errors``). With ``base`` (the folder :func:`benchmarks.baseline.load` wrote),
+    the baseline package's fit and report instead (its max error is its own measure)."""
+    package, path = ("lasersurf.fitting", "") if base is None else (baseline.NAME, str(base))
     out = subprocess.run(
-        [sys.executable, "-c", _ONE_FIT.format(rows=rows, cols=cols, threshold=threshold)],
+        [sys.executable, "-c",
+         _ONE_FIT.format(path=path, package=package, rows=rows, cols=cols, threshold=threshold, exact=base is None)],
         capture_output=True, text=True, check=True,
     ).stdout.split()
-    seconds, cpu, rss_kb, patches, max_error, not_converged, unaccepted, exact, every = out
-    print(
-        f"{rows} x {cols} vase at {threshold}, fresh process: fit and report {float(seconds):.2f} s wall "
-        f"({float(cpu):.2f} CPU-s), peak RSS {int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; {patches} "
-        f"patches, exact max {float(max_error):.4g}, {exact} samples measured exactly, {not_converged} not "
-        f"converged, {unaccepted} unaccepted); the exact distance of every sample after: {float(every):.2f} s"
-    )
-    return {"seconds": float(seconds), "cpu_seconds": float(cpu), "peak_rss_gb": int(rss_kb) / 2**20,
-            "patches": int(patches), "max_error": float(max_error), "not_converged": int(not_converged),
-            "exact_samples": int(exact), "every_sample_exact_seconds": float(every)}
+    seconds, cpu, rss_kb, patches, max_error = out[:5]
+    figures = {"seconds": float(seconds), "cpu_seconds": float(cpu), "peak_rss_gb": int(rss_kb) / 2**20,
+               "patches": int(patches), "max_error": float(max_error)}
+    which = "today" if base is None else "before issue 10"
+    line = (f"{rows} x {cols} vase at {threshold}, fresh process, {which}: fit and report {float(seconds):.2f} s wall "
+            f"({float(cpu):.2f} CPU-s), peak RSS {int(rss_kb) / 2**20:.2f} GB (load {os.getloadavg()[0]:.1f}; "
+            f"{patches} patches, max error {float(max_error):.4g}")
+    if base is None:
+        not_converged, unaccepted, exact, every = out[5:]
+        figures.update(not_converged=int(not_converged), exact_samples=int(exact),
+                       every_sample_exact_seconds=float(every))
+        line += (f", {exact} samples measured exactly, {not_converged} not converged, {unaccepted} unaccepted); "
+                 f"the exact distance of every sample after: {float(every):.2f} s")
+    else:
+        line += ", by its own measure)"
+    print(line)
+    return figures
+
+
+def fresh_against_baseline(rows: int, cols: int, threshold: float, base: Path | None, *, repeat: int = 2) -> dict:
+    """:func:`fresh_process` ``repeat`` times, alternating with the baseline's (when there is
+    one); the ratio is of the best wall times."""
+    today, before = [], []
+    for _ in range(repeat):
+        if base is not None:
+            before.append(fresh_process(rows, cols, threshold, base=base))
+        today.append(fresh_process(rows, cols, threshold))
+    out: dict = {"today": today}
+    if before:
+        ratio = min(r["seconds"] for r in today) / min(r["seconds"] for r in before)
+        print(f"{rows} x {cols} vase, fresh process: best wall time today / before issue 10 = {ratio:.3f}")
+        out.update(before_issue_10=before, ratio=ratio)
+    return out
 
 
 def main() -> dict:
@@ -246,7 +276,9 @@ def main() -> dict:
         if base is not None:
             for rows, cols in ((69, 120), (400, 512)):
                 figures[f"vase_{rows}x{cols}_against_before_issue_10"] = against_baseline(rows, cols, 0.05, base)
-    figures["vase_1000x1000_fresh_process"] = [fresh_process(1000, 1000, 0.05) for _ in range(2)]
+        figures["vase_1000x1000_fresh_process"] = fresh_against_baseline(
+            1000, 1000, 0.05, None if base is None else Path(folder)
+        )
     cases = [
         ("69 x 120 vase (paper's Victor Hugo size)", vase(rows=69, cols=120), 0.05),
         ("400 x 512 vase", vase(rows=400, cols=512), 0.05),
