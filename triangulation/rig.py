@@ -50,6 +50,13 @@ UNIT_TOLERANCE = 1e-6
 DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 """Distortion vector lengths that OpenCV accepts."""
 
+UNDISTORT_ROUNDS = (10, 40, 100)
+"""Fixed-point iterations of ``cv2.undistortPoints`` in each round of :meth:`CameraModel.rays`: every
+pixel gets the first count, the pixels whose ray does not yet project back onto them the next."""
+
+UNDISTORT_TOLERANCE_PX = 1e-9
+"""Reprojection error (pixels) within which an inverted pixel position has converged."""
+
 
 class RigModelError(TriangulationError, ValueError):
     """A rig model (or its TOML file) is malformed or physically invalid."""
@@ -193,8 +200,11 @@ class CameraModel:
     def rays(self, pixels: np.ndarray) -> np.ndarray:
         """Unit ray directions (camera frame) through distorted pixel positions.
 
-        Inverts the distortion with ``cv2.undistortPoints`` run to convergence (not OpenCV's
-        default of 5 iterations, which is too coarse for strong distortion).
+        Inverts the distortion with OpenCV's fixed-point iteration (``cv2.undistortPoints``), run
+        until the ray projects back onto its pixel (:meth:`distort`, within
+        :data:`UNDISTORT_TOLERANCE_PX`): :data:`UNDISTORT_ROUNDS` iterations, the longer rounds for
+        the pixels not yet there (OpenCV's default of 5 is too coarse for strong distortion; its
+        own convergence test reprojects every pixel at every iteration, several times slower).
 
         Parameters
         ----------
@@ -209,10 +219,56 @@ class CameraModel:
         px = np.ascontiguousarray(np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2))
         if len(px) == 0:
             return np.zeros((0, 3))
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-        xy = cv2.undistortPoints(px, self.K, self.dist, criteria=criteria).reshape(-1, 2)
-        d = np.column_stack([xy, np.ones(len(xy))])
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        x = np.empty(len(px))
+        y = np.empty(len(px))
+        todo = np.arange(len(px))
+        for count in UNDISTORT_ROUNDS:
+            part = px if len(todo) == len(px) else px[todo]
+            found = cv2.undistortPoints(part, self.K, self.dist, criteria=(cv2.TERM_CRITERIA_COUNT, count, 0.0))
+            found = found.reshape(-1, 2).T
+            x[todo], y[todo] = found
+            u, v = self.distort(found[0], found[1])
+            part = part.reshape(-1, 2).T
+            error2 = (u - part[0]) ** 2 + (v - part[1]) ** 2
+            todo = todo[~(error2 <= UNDISTORT_TOLERANCE_PX**2)]
+            if len(todo) == 0:
+                break
+        inverse = 1.0 / np.sqrt(x * x + y * y + 1.0)
+        return np.column_stack([x * inverse, y * inverse, inverse])
+
+    def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel positions of normalised image coordinates (``x / z, y / z``): OpenCV's model as
+        ``cv2.projectPoints`` applies it (radial, rational, tangential and thin-prism terms; the
+        tilted-sensor terms, when not zero, by ``cv2.projectPoints`` itself), in numpy.
+
+        Parameters
+        ----------
+        x, y : (N,) float
+
+        Returns
+        -------
+        u, v : (N,) float
+            Pixel positions (column, row).
+        """
+        k = np.zeros(14)
+        k[: len(self.distortion)] = self.distortion
+        if k[12] != 0.0 or k[13] != 0.0:
+            px, _ = cv2.projectPoints(np.column_stack([x, y, np.ones(len(x))]), np.zeros(3), np.zeros(3), self.K, self.dist)
+            return px[:, 0, 0], px[:, 0, 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k[0] + r2 * (k[1] + r2 * k[4]))
+        if k[5:8].any():
+            radial /= 1.0 + r2 * (k[5] + r2 * (k[6] + r2 * k[7]))
+        xd, yd = x * radial, y * radial
+        if k[2:4].any():
+            xy2 = 2.0 * x * y
+            xd += k[2] * xy2 + k[3] * (r2 + 2.0 * x * x)
+            yd += k[2] * (r2 + 2.0 * y * y) + k[3] * xy2
+        if k[8:12].any():
+            r4 = r2 * r2
+            xd += k[8] * r2 + k[9] * r4
+            yd += k[10] * r2 + k[11] * r4
+        return self.fx * xd + self.cx, self.fy * yd + self.cy
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -102,6 +103,38 @@ def test_project_and_rays_are_inverse_with_distortion() -> None:
     np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-12)
     back = cam.project(rays * 300.0)
     np.testing.assert_allclose(back, px, atol=1e-6)
+
+
+DISTORTIONS = [
+    (0.05, -0.08, 0.0, 0.0, 0.0),  # the simulated Ciclop camera's
+    (-0.45, 0.25, 0.001, -0.001, -0.08),  # a strong barrel
+    (0.1, -0.05, 0.002, 0.001),
+    (0.1, -0.2, 0.001, 0.002, 0.05, 0.02, -0.03, 0.01),
+    (0.1, -0.2, 0.001, 0.002, 0.05, 0.02, -0.03, 0.01, 0.001, -0.002, 0.0015, 0.0005),
+    (0.1, -0.2, 0.001, 0.002, 0.05, 0.02, -0.03, 0.01, 0.001, -0.002, 0.0015, 0.0005, 0.01, -0.02),
+]
+
+
+@pytest.mark.parametrize("distortion", DISTORTIONS[:-1], ids=lambda d: f"{len(d)} coefficients, k1 {d[0]}")
+def test_distort_is_opencvs_projection(distortion) -> None:  # a tilted sensor's is cv2.projectPoints itself
+    cam = CameraModel(960, 1280, ((1430.0, 0.0, 480.0), (0.0, 1410.0, 640.0), (0.0, 0.0, 1.0)), distortion)
+    xy = np.random.default_rng(2).uniform(-0.5, 0.5, size=(2000, 2))
+    u, v = cam.distort(xy[:, 0], xy[:, 1])
+    px, _ = cv2.projectPoints(np.column_stack([xy, np.ones(len(xy))]), np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    np.testing.assert_allclose(np.column_stack([u, v]), px.reshape(-1, 2), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("distortion", DISTORTIONS, ids=lambda d: f"{len(d)} coefficients, k1 {d[0]}")
+def test_rays_are_opencvs_inversion_run_to_convergence(distortion) -> None:
+    cam = CameraModel(960, 1280, ((1430.0, 0.0, 480.0), (0.0, 1410.0, 640.0), (0.0, 0.0, 1.0)), distortion)
+    px = np.random.default_rng(3).uniform([0, 0], [cam.width - 1, cam.height - 1], size=(3000, 2))
+    xy = cv2.undistortPoints(px.reshape(-1, 1, 2), cam.K, cam.dist,
+                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1000, 1e-14)).reshape(-1, 2)
+    truth = np.column_stack([xy, np.ones(len(xy))])
+    truth /= np.linalg.norm(truth, axis=1, keepdims=True)
+    np.testing.assert_allclose(cam.rays(px), truth, rtol=0, atol=1e-12)
+    back, _ = cv2.projectPoints(cam.rays(px), np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    np.testing.assert_allclose(back.reshape(-1, 2), px, rtol=0, atol=1e-8)
 
 
 def test_table_frame_transforms_and_angle_convention() -> None:
