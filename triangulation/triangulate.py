@@ -1,6 +1,6 @@
 """From detected laser pixels to 3-D points in the object frame.
 
-Each pixel is undistorted (``cv2.undistortPoints`` run to convergence, via
+Each pixel is undistorted (``cv2.undistortPoints`` run until its ray projects back onto it, via
 :meth:`lasersurf.triangulation.rig.CameraModel.rays`), its ray from the camera centre meets the laser's
 plane, the camera-frame point goes to the turntable frame and is turned back by the step's table
 angle into the object frame (the turntable frame at angle 0). A :class:`Cylinder` crop then drops
