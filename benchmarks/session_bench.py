@@ -3,8 +3,10 @@
 A simulated scan with realistic, real-clock board timing (the mock firmware on the system clock:
 trapezoidal moves at 180 deg/s and 180 deg/s^2), recorded to disk with the crash-safe recorder.
 The hardware-bound time is what the devices themselves need: every move (trapezoid time of its
-whole-step distance), every settle, every exposure (including the frames discarded after laser
-changes). The ratio wall / hardware-bound is the runner's overhead (target <= 1.05).
+whole-step distance, then the firmware's stepper idle delay before its ``ok``: horus-fw's
+``st_go_idle`` waits ``$1`` ms, 25 by default, which the mock follows), every settle, every
+exposure (including the frames discarded after laser changes). The ratio wall / hardware-bound is
+the runner's overhead (target <= 1.05).
 
 Two cameras:
 
@@ -32,20 +34,31 @@ from lasersurf.acquisition.board import move_time
 from lasersurf.acquisition.plan import ScanPlan
 from lasersurf.acquisition.runner import ScanRunner, table_position
 from lasersurf.acquisition.session import ReplayCamera, SessionReader, SessionRecorder
+from lasersurf.simulators.firmware import MockFirmware
 from lasersurf.simulators.renderer import Renderer
 from lasersurf.simulators.rig_session import simulated_scanner
 from lasersurf.simulators.scene import Scene, make_object
 from lasersurf.simulators.simrig import ciclop
 
 
-def hardware_seconds(plan: ScanPlan, frames_read: int, exposure: float, speed: float, acceleration: float) -> float:
-    """Moves + settles + exposures of a scan of ``plan`` that read ``frames_read`` frames."""
+def hardware_seconds(plan: ScanPlan, frames_read: int, exposure: float, speed: float, acceleration: float,
+                     idle_delay: float) -> float:
+    """Moves (each followed by the firmware's ``idle_delay``, s) + settles + exposures of a scan
+    of ``plan`` that read ``frames_read`` frames."""
     moves, here = 0.0, 0.0
     for step in range(plan.step_count):
         target = table_position(plan.angle(step))
-        moves += move_time(abs(target - here), speed, acceleration)
+        if target != here:
+            moves += move_time(abs(target - here), speed, acceleration) + idle_delay
         here = target
     return moves + plan.step_count * plan.settle_s + frames_read * exposure
+
+
+def idle_delay(firmware: object) -> float:
+    """horus-fw's stepper idle delay after a move, s (``$1`` ms; none when ``$1`` is 255)."""
+    assert isinstance(firmware, MockFirmware)  # the bench scans with the horus-fw mock
+    lock = firmware.settings.stepper_idle_lock_time
+    return 0.0 if lock == 0xFF else lock / 1000.0
 
 
 def timed_scan(renderer: Renderer, plan: ScanPlan, out: Path, *, source: Path | None) -> dict[str, float]:
@@ -60,7 +73,8 @@ def timed_scan(renderer: Renderer, plan: ScanPlan, out: Path, *, source: Path | 
     wall = time.perf_counter() - start
     scanner.close()
     exposure = float(camera.settings().exposure)
-    bound = hardware_seconds(plan, camera.frames_read, exposure, scanner.board.speed, scanner.board.acceleration)
+    bound = hardware_seconds(plan, camera.frames_read, exposure, scanner.board.speed, scanner.board.acceleration,
+                             idle_delay(scanner.firmware))
     events = len(SessionReader(out).events)
     return {"wall": wall, "bound": bound, "frames": camera.frames_read, "events": events}
 
@@ -74,7 +88,7 @@ def render_seconds(renderer: Renderer, plan: ScanPlan, frames: int) -> float:
     return time.perf_counter() - start
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20, help="steps of the scan (default 20)")
     parser.add_argument("--scale", type=float, default=0.5, help="camera scale: 0.5 = 480x640, 1 = 960x1280")
@@ -102,6 +116,9 @@ def main(argv: list[str] | None = None) -> None:
           f"render-run ratio without it: {(rendered['wall'] - render) / rendered['bound']:.3f}")
     print(f"frames on disk: {size / 2**20:.1f} MiB ({size / replayed['events'] / 2**10:.0f} KiB per PNG)")
     print(f"target: replay ratio <= 1.05 -> {'met' if replayed['wall'] / replayed['bound'] <= 1.05 else 'NOT met'}")
+    return {"steps": plan.step_count, "frame_size": [cam.width, cam.height], "settle_s": plan.settle_s,
+            "target_ratio": 1.05, "render_s": render, "kib_per_png": size / replayed["events"] / 2**10,
+            **{name: {**r, "ratio": r["wall"] / r["bound"]} for name, r in (("replay", replayed), ("render", rendered))}}
 
 
 if __name__ == "__main__":
