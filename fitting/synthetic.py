@@ -26,14 +26,17 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lasersurf.fitting.errors import GridError
 from lasersurf.fitting.grid import Grid
 
-RngLike = int | np.random.Generator | None
+if TYPE_CHECKING:  # annotations only: numpy.random loads when a generator is made, not for lasersurf fit --help
+    from typing import TypeAlias
+
+    RngLike: TypeAlias = int | np.random.Generator | None
 
 
 def sphere(
