@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.startup_bench import child_seconds
 from lasersurf.fitting.grid_io import write_grid
 from lasersurf.fitting.synthetic import vase
 
@@ -29,21 +28,10 @@ REPEATS = 3
 THRESHOLD = 0.05
 
 
-def _run(command: list[str], cwd: Path) -> tuple[float, float]:
-    """Wall and CPU seconds of ``command`` (its children's user + system time)."""
-    start = time.perf_counter()
-    child = subprocess.Popen(command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(child.pid, 0)
-    wall = time.perf_counter() - start
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise subprocess.CalledProcessError(os.waitstatus_to_exitcode(status), command)
-    return wall, usage.ru_utime + usage.ru_stime
-
-
 def _fit(checkout: Path, grid: str, out: Path) -> dict[str, float]:
     command = [str(checkout / ".venv" / "bin" / "lasersurf"), "-q", "fit", grid, "-o", str(out), "--overwrite",
                "--threshold", str(THRESHOLD)]
-    wall, cpu = _run(command, checkout)
+    wall, cpu = child_seconds(command, checkout)
     report = json.loads((out / "report.json").read_text())
     return {"wall_s": wall, "cpu_s": cpu, "fit_and_outputs_s": report["seconds"],
             "patches": report["final"]["patches"]}
@@ -68,7 +56,7 @@ def main() -> dict[str, Any]:
             runs: dict[str, list[dict[str, float]]] = {side: [] for side in sides}
             imports: list[tuple[float, float]] = []
             for _ in range(REPEATS):
-                imports.append(_run([sys.executable, "-c", "import numpy, cv2"], ROOT))
+                imports.append(child_seconds([sys.executable, "-c", "import numpy, cv2"], ROOT))
                 for side, checkout in sides.items():
                     runs[side].append(_fit(checkout, grid, Path(folder) / side))
             entry: dict[str, Any] = {side: _summary(r) for side, r in runs.items()}

@@ -54,16 +54,11 @@ def hardware_seconds(plan: ScanPlan, frames_read: int, exposure: float, speed: f
     return moves + plan.step_count * plan.settle_s + frames_read * exposure
 
 
-def idle_delay(firmware: object) -> float:
-    """horus-fw's stepper idle delay after a move, s (``$1`` ms; none when ``$1`` is 255)."""
-    assert isinstance(firmware, MockFirmware)  # the bench scans with the horus-fw mock
-    lock = firmware.settings.stepper_idle_lock_time
-    return 0.0 if lock == 0xFF else lock / 1000.0
-
-
 def timed_scan(renderer: Renderer, plan: ScanPlan, out: Path, *, source: Path | None) -> dict[str, float]:
     """One real-clock scan; with ``source`` the frames come from that recording."""
     scanner = simulated_scanner(renderer=renderer, url="sim://horus?clock=system", poll_interval=0.005)
+    firmware = scanner.firmware
+    assert isinstance(firmware, MockFirmware)  # horus-fw's mock: its stepper idle delay after each move
     camera = scanner.camera if source is None else ReplayCamera(source, scanner.firmware, preload=True)
     camera.open()
     runner = ScanRunner(plan, board=scanner.board, camera=camera, clock=scanner.clock,
@@ -74,7 +69,7 @@ def timed_scan(renderer: Renderer, plan: ScanPlan, out: Path, *, source: Path | 
     scanner.close()
     exposure = float(camera.settings().exposure)
     bound = hardware_seconds(plan, camera.frames_read, exposure, scanner.board.speed, scanner.board.acceleration,
-                             idle_delay(scanner.firmware))
+                             firmware.idle_delay())
     events = len(SessionReader(out).events)
     return {"wall": wall, "bound": bound, "frames": camera.frames_read, "events": events}
 

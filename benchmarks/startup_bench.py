@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from lasersurf.cli import COMMANDS
 
@@ -22,16 +23,21 @@ TARGET = 1.5
 BASELINE = "python -c 'import numpy, cv2'"
 
 
-def _seconds(args: list[str]) -> tuple[float, float]:
-    """Wall and CPU seconds of ``python ARGS`` in a fresh process."""
+def child_seconds(command: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds (the child's user + system time) of ``command`` in a fresh process."""
     start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    child = subprocess.Popen(command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - start
     child.returncode = os.waitstatus_to_exitcode(status)
     if child.returncode != 0:
-        raise subprocess.CalledProcessError(child.returncode, args)
+        raise subprocess.CalledProcessError(child.returncode, command)
     return wall, usage.ru_utime + usage.ru_stime
+
+
+def _seconds(args: list[str]) -> tuple[float, float]:
+    """Wall and CPU seconds of ``python ARGS`` in a fresh process."""
+    return child_seconds([sys.executable, *args])
 
 
 def main() -> dict:

@@ -349,7 +349,7 @@ class MockFirmware(MockDevice):
             self._laser_init(t)
         else:
             start = t + boot
-            self._reinit_at = start + self._idle_delay()  # stepper.c st_reset -> st_go_idle
+            self._reinit_at = start + self.idle_delay()  # stepper.c st_reset -> st_go_idle
             self._discard_until = self._reinit_at
             self._main_free = math.inf
             self._timer_segments = []
@@ -363,7 +363,7 @@ class MockFirmware(MockDevice):
         self._resetting = True
         moving = self._cycle_running(t)
         if moving:  # kill the steppers: the position is frozen where the table is now
-            d1 = self._idle_delay(alarm=True)
+            d1 = self.idle_delay(alarm=True)
             self._stop_motion(t)
             if self._disable_motor:
                 self._motor(t + d1, self._idle_pin(alarm=True))
@@ -386,13 +386,13 @@ class MockFirmware(MockDevice):
 
     def _schedule_reinit(self, end: float) -> None:
         self._resetting = True
-        self._reinit_at = end + self._idle_delay()  # main.c: st_reset -> st_go_idle delays
+        self._reinit_at = end + self.idle_delay()  # main.c: st_reset -> st_go_idle delays
         self._discard_until = self._reinit_at
         self._rx.clear()
 
     def _reinit(self, t: float) -> None:
         """main.c for(;;): parser, lasers, planner and stepper re-initialised; protocol.c hello."""
-        start = t - self._idle_delay()
+        start = t - self.idle_delay()
         self._reinit_at = None
         self._resetting = False
         self._discard_until = -math.inf
@@ -646,12 +646,12 @@ class MockFirmware(MockDevice):
             synced = max(line.start, self._busy_until)
         else:
             synced = line.start
-        return synced + (self._idle_delay() if line.motor == 0 else 0.0)
+        return synced + (self.idle_delay() if line.motor == 0 else 0.0)
 
     def _finish_line(self, line: _Line, done: float) -> None:
         """[21] program flow, [22] laser_run -> laser_set, [23] motor, [23] M50 print, then the status."""
         self._pending = None
-        synced = done - (self._idle_delay() if line.motor == 0 else 0.0)
+        synced = done - (self.idle_delay() if line.motor == 0 else 0.0)
         self._gc.motor = line.motor
         if line.program_flow:
             self._auto_start = False  # M0 and M2: no auto cycle start until '~' (or a reset)
@@ -889,7 +889,7 @@ class MockFirmware(MockDevice):
 
     # ------------------------------------------------------------------ motion (planner.c, stepper.c)
 
-    def _idle_delay(self, *, alarm: bool = False) -> float:
+    def idle_delay(self, *, alarm: bool = False) -> float:
         """stepper.c st_go_idle: delay_ms($1) unless $1 is 255 (always with an alarm pending)."""
         lock = self.settings.stepper_idle_lock_time
         return lock / 1000.0 if (lock != 0xFF or alarm) else 0.0
@@ -929,7 +929,7 @@ class MockFirmware(MockDevice):
         else:
             end = start  # a zero-length block is dropped, but mc_line set STATE_QUEUED: a cycle still runs
         self._motor(start, True)  # stepper.c st_wake_up at the cycle start
-        self._busy_until = end + self._idle_delay()  # the ISR's st_go_idle, then EXEC_CYCLE_STOP
+        self._busy_until = end + self.idle_delay()  # the ISR's st_go_idle, then EXEC_CYCLE_STOP
         if self._disable_motor and math.isfinite(self._busy_until):
             self._motor(self._busy_until, self._idle_pin())
 

@@ -228,8 +228,8 @@ class CameraModel:
             found = found.reshape(-1, 2).T
             x[todo], y[todo] = found
             u, v = self.distort(found[0], found[1])
-            part = part.reshape(-1, 2).T
-            error2 = (u - part[0]) ** 2 + (v - part[1]) ** 2
+            wanted = part.reshape(-1, 2).T
+            error2 = (u - wanted[0]) ** 2 + (v - wanted[1]) ** 2
             todo = todo[~(error2 <= UNDISTORT_TOLERANCE_PX**2)]
             if len(todo) == 0:
                 break
