@@ -1,6 +1,6 @@
 """The Adjust page's frame rate on the simulated 480 x 640 rig, against the camera's own rate (target >= 10 frames/s).
 
-Run: ``.venv/bin/python -m benchmarks.live_bench`` (prints figures; no assertion).
+Run: ``.venv/bin/python -m benchmarks live_bench`` (prints figures and returns them for ``results.json``; no assertion).
 
 - *camera*: frames/s of the simulated camera alone (one render per read): the baseline, the
   ceiling of any live view of this rig;
@@ -69,24 +69,31 @@ def _page_rate(seconds: float = 8.0) -> float:
         shutil.rmtree(data, ignore_errors=True)
 
 
-def main() -> None:
+def main() -> dict:
     config = load_config(CONFIG)
     rig = open_live_rig(config, simulate=True)
+    figures: dict = {"target_frames_per_second": 10.0, "load": os.getloadavg()[0]}
     try:
         stream = AdjustStream(rig, Hub(), OverlayDetector(config, rig.rig), active=lambda: True)
-        print(f"load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print(f"load {figures['load']:.1f} on {os.cpu_count()} cores")
         camera = [_rate(rig.camera.read) for _ in range(3)]
+        figures["camera"] = [min(camera), max(camera)]
         print(f"camera alone   : {min(camera):5.1f} .. {max(camera):5.1f} frames/s")
         for mode in ("held", "each", "none"):
             stream.set_settings(background=mode)
             rates = [_rate(stream._frame) for _ in range(3)]
+            figures[f"stream {mode}"] = {"frames_per_second": [min(rates), max(rates)],
+                                         "of_camera": [min(rates) / max(camera), max(rates) / min(camera)]}
             print(f"stream {mode:7s}: {min(rates):5.1f} .. {max(rates):5.1f} frames/s "
                   f"({min(rates) / max(camera):.2f} .. {max(rates) / min(camera):.2f} x the camera)")
     finally:
         rig.close()
     pages = [_page_rate() for _ in range(3)]
+    figures["page held"] = [min(pages), max(pages)]
     print(f"page (held)    : {min(pages):5.1f} .. {max(pages):5.1f} frames/s over a websocket of lasersurf serve")
-    print(f"load {os.getloadavg()[0]:.1f}")
+    figures["load_after"] = os.getloadavg()[0]
+    print(f"load {figures['load_after']:.1f}")
+    return figures
 
 
 if __name__ == "__main__":

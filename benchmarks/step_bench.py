@@ -34,10 +34,10 @@ def _range(seconds: list[float]) -> str:
     return f"{min(seconds):.2f}-{max(seconds):.2f} s"
 
 
-def main() -> None:
+def main() -> dict:
     if importlib.util.find_spec("OCP") is None:
         print("OCP not installed: no STEP benchmark (pip install -e '.[cad]', or make setup)")
-        return
+        return {"skipped": "OCP not installed"}
     from lasersurf.fitting.step_export import read_step, write_step
 
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores shared)")
@@ -62,6 +62,10 @@ def main() -> None:
         f"  ratios (best): step / fit {min(step_s) / min(fit_s):.1f}x, "
         f"step / json {min(step_s) / min(json_s):.0f}x; load now {os.getloadavg()[0]:.1f}"
     )
+    return {"patches": surface.patch_count, "fit_seconds": [min(fit_s), max(fit_s)], "json_seconds": [min(json_s), max(json_s)],
+            "json_mb": json_mb, "step_seconds": [min(step_s), max(step_s)], "step_mb": summary.size / 1e6, "shells": summary.shells,
+            "free_edges": summary.free_edges, "read_seconds": min(read_s), "faces": len(contents.faces),
+            "step_over_fit": min(step_s) / min(fit_s), "step_over_json": min(step_s) / min(json_s), "load_after": os.getloadavg()[0]}
 
 
 if __name__ == "__main__":

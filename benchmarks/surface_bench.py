@@ -47,7 +47,7 @@ def _distance(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, centre:
     return scene.compute_distance(query).numpy().astype(np.float64)
 
 
-def bunny() -> None:
+def bunny() -> dict:
     grid = read_grid(BUNNY)
     start = time.perf_counter()
     result = fit(grid, threshold=0.0005)
@@ -76,10 +76,13 @@ def bunny() -> None:
         f"rejected {result.report()['cuts']['rejected_samples']}; surface to the data's mesh: "
         f"max {1000 * stray.max():.3f} mm, p99.9 {1000 * np.percentile(stray, 99.9):.3f} mm"
     )
+    return {"seconds": seconds, "patches": final["patches"], "vertices": final["vertices"], "vertex_fraction": final["vertex_fraction"],
+            "within_threshold": within, "max_error_mm": 1000 * final["max_error"], "rejected": result.report()["cuts"]["rejected_samples"],
+            "surface_to_mesh_max_mm": 1000 * float(stray.max()), "surface_to_mesh_p999_mm": 1000 * float(np.percentile(stray, 99.9))}
 
 
 def _merge_on_common_support(scene: o3d.t.geometry.RaycastingScene, centre: np.ndarray,
-                             samples: dict[str, np.ndarray], radius: float = 0.5) -> None:
+                             samples: dict[str, np.ndarray], radius: float = 0.5) -> dict:
     """The merged grid against each laser where both lasers saw the object.
 
     The merged grid also holds what only one laser sees (grazing, noisier), so its RMS over all
@@ -87,16 +90,18 @@ def _merge_on_common_support(scene: o3d.t.geometry.RaycastingScene, centre: np.n
     have a sample of both lasers within ``radius`` mm.
     """
     trees = {k: cKDTree(samples[k]) for k in ("grid_laser1", "grid_laser2")}
-    line = []
+    line, figures = [], {}
     for name, pts in samples.items():
         others = [t for k, t in trees.items() if k != name]
         common = np.logical_and.reduce([t.query(pts)[0] < radius for t in others])
         d = _distance(scene, pts[common], centre)
-        line.append(f"{name} RMS {np.sqrt(np.mean(d**2)):.4f} mm, p99 {np.percentile(d, 99):.3f} mm ({common.sum()})")
+        figures[name] = {"rms_mm": float(np.sqrt(np.mean(d**2))), "p99_mm": float(np.percentile(d, 99)), "samples": int(common.sum())}
+        line.append(f"{name} RMS {figures[name]['rms_mm']:.4f} mm, p99 {figures[name]['p99_mm']:.3f} mm ({common.sum()})")
     print(f"animal, where both lasers have a sample within {radius} mm: " + "; ".join(line))
+    return figures
 
 
-def animal(steps: int = 200) -> None:
+def animal(steps: int = 200) -> dict:
     config = ScannerConfig()
     config = config.override("simulation", object="animal").override("plan", steps_per_revolution=steps)
     with tempfile.TemporaryDirectory() as tmp:
@@ -109,11 +114,13 @@ def animal(steps: int = 200) -> None:
         centre = tv.mean(axis=0)
         scene = _scene(tv, tt, centre)
         grids = {name: read_grid(out / f"{name}.npz") for name in ("grid_laser1", "grid_laser2", "grid")}
+        figures: dict = {"steps": steps, "scan_and_fit_seconds": seconds, "grids": {}}
         for name, grid in grids.items():
             d = _distance(scene, grid.points[grid.valid], centre)
+            figures["grids"][name] = {"samples": grid.valid_count, "rms_mm": float(np.sqrt(np.mean(d**2))), "p99_mm": float(np.percentile(d, 99))}
             print(f"animal {name}: {grid.valid_count} samples, RMS {np.sqrt(np.mean(d**2)):.4f} mm, p99 "
                   f"{np.percentile(d, 99):.3f} mm to the true object")
-        _merge_on_common_support(scene, centre, {k: g.points[g.valid] for k, g in grids.items()})
+        figures["common_support"] = _merge_on_common_support(scene, centre, {k: g.points[g.valid] for k, g in grids.items()})
         mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
         mv, mt = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
         cloud = np.asarray(o3d.io.read_point_cloud(str(out / "cloud.ply")).points)
@@ -130,11 +137,14 @@ def animal(steps: int = 200) -> None:
             f"(<= 1 mm and <= 5x the cloud's); {100 * outward:.1f} % of faces outward; "
             f"{final['over_threshold']} samples over the threshold, warning: {'warning' in report['fit']}"
         )
+        figures.update(cloud_p99_mm=float(np.percentile(dc, 99)), surface_rms_mm=float(np.sqrt(np.mean(ds**2))),
+                       surface_p99_mm=float(np.percentile(ds, 99)), outward_faces=outward, over_threshold=final["over_threshold"],
+                       warning="warning" in report["fit"])
+    return figures
 
 
-def main() -> None:
-    bunny()
-    animal()
+def main() -> dict:
+    return {"bunny": bunny(), "animal": animal()}
 
 
 if __name__ == "__main__":
