@@ -10,9 +10,9 @@ T-junctions. An adaptive quadtree fit has edges where one coarse patch meets two
 ones. Sewing merges edges pairwise, so the coarse edge would stay free; with OCCT's *cutting* mode
 (option 3 of the sewing constructor, on here) the coarse edge is split at the projections of its
 neighbours' vertices before merging, and the pieces sew. Without it the bunny range grid's
-fit (7104 patches) falls apart into 328 shells with 8956 free edges; with it, one shell with 51:
-the 49 patch sides on the grid's border and one seam whose curve folds back on itself at the
-silhouette (docs/step-export.md).
+fit before the cuts (7104 patches, one region) fell apart into 328 shells with 8956 free edges;
+with it, one shell with 51 (docs/step-export.md). Patches of different regions are separate sheets,
+so each region's pieces become their own shells.
 
 Sewing tolerance. By default ``1e-6`` of the control points' bounding-box diagonal:
 

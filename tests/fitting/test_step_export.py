@@ -61,6 +61,39 @@ def open_boundary_edges(cells: np.ndarray, grid_shape: tuple[int, int], periodic
     return count
 
 
+def region_borders(cells: np.ndarray, owner: np.ndarray, regions: np.ndarray) -> tuple[int, int]:
+    """Free patch sides and connected pieces of an open surface whose regions are separate sheets.
+
+    Each patch side is cut at the corners of its region's patches lying on its line (as OCCT's
+    sewing cuts a coarse edge against the finer neighbours it sews with); a piece is free when no
+    patch of the same region owns the grid cells across it. Pieces: 4-connected components of each
+    region's cells.
+    """
+    from scipy.ndimage import label
+
+    rows, cols = owner.shape
+    region_of = np.where(owner >= 0, regions[np.maximum(owner, 0)], -1)
+    lines: dict[tuple[int, str, int], set[int]] = {}  # the corners on each grid line, per region
+    for (r0, r1, c0, c1), k in zip(cells.tolist(), regions.tolist()):
+        for r in (r0, r1):
+            lines.setdefault((k, "row", r), set()).update((c0, c1))
+        for c in (c0, c1):
+            lines.setdefault((k, "col", c), set()).update((r0, r1))
+    free = 0
+    for (r0, r1, c0, c1), k in zip(cells.tolist(), regions.tolist()):
+        for kind, at, across, lo, hi in (("row", r0, r0 - 1, c0, c1), ("row", r1, r1, c0, c1),
+                                         ("col", c0, c0 - 1, r0, r1), ("col", c1, c1, r0, r1)):
+            cuts = sorted({lo, hi} | {x for x in lines[(k, kind, at)] if lo < x < hi})
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                if kind == "row":
+                    mine = 0 <= across < rows and (region_of[across, a:b] == k).any()
+                else:
+                    mine = 0 <= across < cols and (region_of[a:b, across] == k).any()
+                free += not mine
+    pieces = sum(label(region_of == k)[1] for k in np.unique(regions))
+    return free, pieces
+
+
 def t_junctions(cells: np.ndarray) -> int:
     """Patch corners lying inside another patch's side (a coarse side against finer neighbours)."""
     corners = {(int(r), int(c)) for r0, r1, c0, c1 in cells for r in (r0, r1) for c in (c0, c1)}
@@ -324,14 +357,15 @@ def test_occt_prints_nothing(sphere, tmp_path, capfd):
 @pytest.mark.slow
 @requires_ocp
 def test_whole_bunny_range_grid(tmp_path):
-    """The 7104-patch fit of bun000.ply at 0.5 mm (about 30 s to write and 20 s to read on 2 cores)."""
+    """The whole fit of bun000.ply at 0.5 mm (2427 patches in 4 regions, about 5 s to write and 5 s to read on 2 cores)."""
     surface = fit(read_grid(BUNNY), threshold=0.0005).surface
+    assert len(np.unique(surface.regions)) > 1 and t_junctions(surface.cells) > 0
     summary = write_step(surface.control_nets, tmp_path / "bunny.step", units="m")
-    assert summary.faces == surface.patch_count > 7000
+    assert summary.faces == surface.patch_count > 2000
     measured = check_read_back(summary.path, surface.control_nets)
     assert measured["relative_error"] <= 1e-6 and measured["disagree"] == 0
-    boundary = open_boundary_edges(surface.cells, surface.grid_shape, surface.periodic)
-    # Measured: one shell, 49 boundary edges + 2: one seam (grid cell (169, 73), a patch edge that folds
-    # back on itself at the silhouette) does not sew at any tolerance from 1e-9 to 1e-5 of the size.
-    assert summary.shells == 1 and summary.multiple_edges == 0
-    assert boundary <= summary.free_edges <= boundary + 2
+    # the fit's regions are separate sheets (fitted apart, across its cuts): each connected piece of a region's
+    # patches is one shell, and the free edges are the region's border sides (measured: 1721 in 4 shells)
+    free, pieces = region_borders(surface.cells, surface.owner, surface.regions)
+    assert summary.shells == pieces and summary.multiple_edges == 0
+    assert summary.free_edges == free
