@@ -117,9 +117,9 @@ def animal(steps: int = 200) -> dict:
         figures: dict = {"steps": steps, "scan_and_fit_seconds": seconds, "grids": {}}
         for name, grid in grids.items():
             d = _distance(scene, grid.points[grid.valid], centre)
-            figures["grids"][name] = {"samples": grid.valid_count, "rms_mm": float(np.sqrt(np.mean(d**2))), "p99_mm": float(np.percentile(d, 99))}
-            print(f"animal {name}: {grid.valid_count} samples, RMS {np.sqrt(np.mean(d**2)):.4f} mm, p99 "
-                  f"{np.percentile(d, 99):.3f} mm to the true object")
+            row = figures["grids"][name] = {"samples": grid.valid_count, "rms_mm": float(np.sqrt(np.mean(d**2))),
+                                            "p99_mm": float(np.percentile(d, 99))}
+            print(f"animal {name}: {grid.valid_count} samples, RMS {row['rms_mm']:.4f} mm, p99 {row['p99_mm']:.3f} mm to the true object")
         figures["common_support"] = _merge_on_common_support(scene, centre, {k: g.points[g.valid] for k, g in grids.items()})
         mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
         mv, mt = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
